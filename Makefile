@@ -1,0 +1,35 @@
+# rlihf: `make demo` and `make test` work on a fresh machine; everything installs into .venv.
+PYTHON ?= python3
+VENV ?= .venv
+# The CPU build of torch lies on this machine's disk; GPU users: make TORCH_SPEC='torch==2.13.0' with their index.
+TORCH_SPEC ?= torch==2.13.0
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.rlihf-installed
+DATA ?= data
+STORE ?= artifacts
+export RLIHF_STORE := $(STORE)
+
+.PHONY: install test demo bench clean
+
+install: $(STAMP)
+
+$(STAMP): pyproject.toml Makefile
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet "$(TORCH_SPEC)"
+	$(BIN)/python -m pip install --quiet -e ".[test]"
+	touch $@
+
+test: $(STAMP)
+	$(BIN)/python -m pytest -q
+
+# The main job on the built-in synthetic cohort (grows with each pipeline stage).
+demo: $(STAMP)
+	$(BIN)/rlihf synth-eeg $(DATA)/synthetic
+	$(BIN)/rlihf preprocess $(DATA)/synthetic
+	$(BIN)/rlihf ls
+
+bench: $(STAMP)
+	$(BIN)/python benchmarks/bench_preprocess.py
+
+clean:
+	rm -rf $(VENV) .pytest_cache build src/*.egg-info

@@ -1,0 +1,3 @@
+"""rlihf: reinforcement learning from implicit neural feedback."""
+
+__version__ = "0.1.0"

@@ -1,0 +1,164 @@
+"""Typed artefacts: the objects stages hand each other instead of loose paths."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, ClassVar, Iterable, TypeVar
+
+import h5py
+import numpy as np
+
+from rlihf_cli.errors import BadInput
+from rlihf_cli.store import MANIFEST, Store
+
+A = TypeVar("A", bound="Artefact")
+
+
+class Artefact:
+    """A finished directory in the store, with its manifest."""
+
+    kind: ClassVar[str]
+    schema_version: ClassVar[int]
+    made_by: ClassVar[str]  # the command that produces this kind, for hints
+
+    def __init__(self, directory: Path, manifest: dict, reused: bool = False):
+        self.directory = Path(directory)
+        self.manifest = manifest
+        self.reused = reused
+
+    @property
+    def key(self) -> str:
+        return self.manifest["key"]
+
+    @property
+    def config(self) -> dict:
+        return self.manifest["config"]
+
+    @property
+    def summary(self) -> dict:
+        return self.manifest["summary"]
+
+    @classmethod
+    def load(cls: type[A], directory: Path, reused: bool = False) -> A:
+        manifest = json.loads((Path(directory) / MANIFEST).read_text())
+        if manifest["kind"] != cls.kind:
+            raise BadInput(f"artefact {manifest['key'][:12]} is a {manifest['kind']} artefact, not {cls.kind}.")
+        if manifest["schema_version"] != cls.schema_version:
+            raise BadInput(
+                f"artefact {manifest['key'][:12]} has {cls.kind} schema version {manifest['schema_version']}, "
+                f"this rlihf reads version {cls.schema_version}; rerun `rlihf {cls.made_by}`."
+            )
+        return cls(directory, manifest, reused)
+
+    @classmethod
+    def resolve(cls: type[A], store: Store, key: str | None = None, where: Callable[[dict], bool] | None = None) -> A:
+        """The artefact named by a key prefix, or else the newest one ``where`` accepts."""
+        if key:
+            manifest = store.find(key, cls.kind)
+        else:
+            manifest = store.newest(cls.kind, where)
+            if manifest is None:
+                raise BadInput(f"store '{store.root}' has no matching {cls.kind} artefact; run `rlihf {cls.made_by}` first.")
+        return cls.load(store.directory_of(manifest))
+
+
+@dataclass
+class SubjectEpochs:
+    """One subject's labelled epochs, as stored in an EpochSet."""
+
+    subject: str
+    X: np.ndarray  # float32 [n_epochs, n_channels, n_times], volts
+    y: np.ndarray  # int8 [n_epochs], 1 = error, 0 = correct
+    onset: np.ndarray  # int64 [n_epochs], onset sample at the epoch sampling rate, per source run
+    run: np.ndarray  # int16 [n_epochs], index into ``sources``
+    sources: list[dict[str, str]] = field(default_factory=list)  # [{"file": name, "sha256": hex}]
+    n_rejected: int = 0
+
+    @property
+    def n_error(self) -> int:
+        return int(np.sum(self.y == 1))
+
+    @property
+    def n_correct(self) -> int:
+        return int(np.sum(self.y == 0))
+
+    def write(self, group: h5py.Group) -> None:
+        group.create_dataset("X", data=self.X.astype(np.float32, copy=False))
+        group.create_dataset("y", data=self.y.astype(np.int8, copy=False))
+        group.create_dataset("onset", data=self.onset.astype(np.int64, copy=False))
+        group.create_dataset("run", data=self.run.astype(np.int16, copy=False))
+        group.attrs["subject"] = self.subject
+        group.attrs["source_files"] = [s["file"] for s in self.sources]
+        group.attrs["source_sha256"] = [s["sha256"] for s in self.sources]
+        group.attrs["n_rejected"] = self.n_rejected
+
+    @classmethod
+    def read(cls, group: h5py.Group) -> "SubjectEpochs":
+        files = [str(f) for f in group.attrs["source_files"]]
+        hashes = [str(h) for h in group.attrs["source_sha256"]]
+        return cls(
+            subject=str(group.attrs["subject"]),
+            X=group["X"][()],
+            y=group["y"][()],
+            onset=group["onset"][()],
+            run=group["run"][()],
+            sources=[{"file": f, "sha256": h} for f, h in zip(files, hashes)],
+            n_rejected=int(group.attrs["n_rejected"]),
+        )
+
+
+def _h5_value(value: Any) -> Any:
+    """HDF5 attributes as plain Python: strings, numbers and lists of them."""
+    if isinstance(value, bytes):
+        return value.decode()
+    if isinstance(value, np.ndarray):
+        return [_h5_value(v) for v in value.tolist()]
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
+
+
+class EpochSet(Artefact):
+    """Preprocessed, labelled EEG epochs of every subject, in one HDF5 file."""
+
+    kind = "epochs"
+    schema_version = 1
+    made_by = "preprocess"
+    FILE = "epochs.h5"
+
+    @classmethod
+    def save(cls, directory: Path, attrs: dict[str, Any], subjects: Iterable[SubjectEpochs]) -> dict:
+        """Write ``epochs.h5``, one subject at a time; return the per-subject summary."""
+        rows = []
+        with h5py.File(Path(directory) / cls.FILE, "w") as h5:
+            for name, value in attrs.items():
+                h5.attrs[name] = value
+            for subject in subjects:
+                subject.write(h5.create_group(f"sub-{subject.subject}"))
+                rows.append(
+                    {"subject": subject.subject, "error": subject.n_error, "correct": subject.n_correct, "rejected": subject.n_rejected}
+                )
+        return {"subjects": len(rows), "epochs": sum(r["error"] + r["correct"] for r in rows), "per_subject": rows}
+
+    @property
+    def path(self) -> Path:
+        return self.directory / self.FILE
+
+    @property
+    def attrs(self) -> dict[str, Any]:
+        with h5py.File(self.path, "r") as h5:
+            return {k: _h5_value(v) for k, v in h5.attrs.items()}
+
+    @property
+    def subjects(self) -> list[str]:
+        with h5py.File(self.path, "r") as h5:
+            return [str(h5[g].attrs["subject"]) for g in h5]
+
+    def subject(self, subject: str) -> SubjectEpochs:
+        with h5py.File(self.path, "r") as h5:
+            name = f"sub-{subject}"
+            if name not in h5:
+                raise BadInput(f"epoch set {self.key[:12]} has no subject '{subject}'; it has {', '.join(self.subjects)}.")
+            return SubjectEpochs.read(h5[name])

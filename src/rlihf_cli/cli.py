@@ -1,0 +1,204 @@
+"""The ``rlihf`` command line: one thin command per stage, plus the artefact store's tools.
+
+Human output goes to stderr; a stage command prints exactly one line to stdout, the key
+of the artefact it produced or reused, so ``KEY=$(rlihf preprocess raw/)`` works.
+Exit codes: 0 success, 2 bad input or usage, 1 unexpected internal error.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+from contextlib import nullcontext
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from rlihf_cli.errors import BadInput
+from rlihf_cli.progress import RichProgress, Silent
+from rlihf_cli.store import DEFAULT_ROOT, Store
+
+app = typer.Typer(
+    add_completion=False,
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+    rich_markup_mode=None,
+    help="Reinforcement learning from implicit neural feedback: EEG error potentials as reward for a SAC robot arm.",
+)
+err = Console(stderr=True)
+
+StoreOption = Annotated[
+    Path, typer.Option("--store", envvar="RLIHF_STORE", help="Artefact store directory (or set RLIHF_STORE).", show_default=True)
+]
+QuietOption = Annotated[bool, typer.Option("--quiet", "-q", help="Hide progress bars and tables.")]
+
+
+def _progress(quiet: bool, unit: str):
+    return nullcontext(Silent()) if quiet else RichProgress(err, unit)
+
+
+def _emit_key(key: str) -> None:
+    sys.stdout.write(key + "\n")
+    sys.stdout.flush()
+
+
+def _summary_text(summary: dict) -> str:
+    """The scalar fields of a summary as ``name=value``, for one table cell."""
+    return ", ".join(f"{k}={v}" for k, v in summary.items() if isinstance(v, (str, int, float, bool)))
+
+
+# -- data -----------------------------------------------------------------------------------
+
+
+@app.command("synth-eeg")
+def synth_eeg(
+    out_dir: Annotated[Path, typer.Argument(help="Directory to write sub-XX.vhdr/.vmrk/.eeg and ground_truth.json into.")],
+    subjects: Annotated[int, typer.Option(help="Number of subjects (one recording each).")] = 12,
+    minutes: Annotated[float, typer.Option(help="Recording length per subject, in minutes.")] = 20.0,
+    seed: Annotated[int, typer.Option(help="Cohort seed; the same seed writes identical bytes.")] = 0,
+    sfreq: Annotated[float, typer.Option(help="Amplifier sampling rate, in Hz.")] = 1000.0,
+    overwrite: Annotated[bool, typer.Option(help="Replace a cohort of other settings already in OUT_DIR.")] = False,
+    quiet: QuietOption = False,
+) -> None:
+    """Write the built-in synthetic ErrP cohort as BrainVision files (32 channels, actiChamp layout)."""
+    from rlihf_cli.eeg.synth import GROUND_TRUTH_FILE, SynthConfig, synthesise_cohort
+
+    if subjects < 1:
+        raise BadInput(f"--subjects {subjects} must be at least 1.")
+    if minutes < 0.5:
+        raise BadInput(f"--minutes {minutes} must be at least 0.5, enough for trials of both classes.")
+    if sfreq < 100:
+        raise BadInput(f"--sfreq {sfreq} Hz is too low for EEG; give at least 100 Hz.")
+    config = SynthConfig(subjects=subjects, minutes=minutes, seed=seed, sfreq=sfreq)
+    truth_path = out_dir / GROUND_TRUTH_FILE
+    if truth_path.is_file():
+        existing = json.loads(truth_path.read_text()).get("config")
+        complete = all((out_dir / f"sub-{i + 1:02d}{ext}").is_file() for i in range(subjects) for ext in (".vhdr", ".vmrk", ".eeg"))
+        if existing == config.__dict__ and complete:
+            err.print(f"{out_dir} already holds this cohort (seed {seed}); nothing to do.")
+            sys.stdout.write(f"{out_dir}\n")
+            return
+        if not overwrite:
+            raise BadInput(f"{out_dir} already holds a cohort with other settings ({existing}); pass --overwrite or choose another directory.")
+    with _progress(quiet, "subjects") as progress:
+        progress.start("synthesise", subjects)
+        truths = synthesise_cohort(out_dir, config, on_subject=lambda t: progress.advance())
+    if not quiet:
+        table = Table(title=f"synthetic cohort in {out_dir} (seed {seed})")
+        for column in ("subject", "trials", "errors", "ErrP µV", "jitter ms", "noise µV", "SNR dB"):
+            table.add_column(column, justify="right")
+        for t in truths:
+            table.add_row(t.subject, str(t.n_trials), str(t.n_error), f"{t.errp_amplitude_uv:.1f}", f"{t.latency_jitter_ms:.0f}", f"{t.background_uv:.1f}", f"{t.snr_db:.1f}")
+        err.print(table)
+    sys.stdout.write(f"{out_dir}\n")
+
+
+@app.command()
+def preprocess(
+    raw_dir: Annotated[Path, typer.Argument(help="Directory of raw EEG recordings (searched recursively).")],
+    spec: Annotated[Optional[Path], typer.Option(help="TOML dataset spec (reader, marker codes, channels); default: the built-in synthetic cohort's.")] = None,
+    l_freq: Annotated[float, typer.Option(help="Band-pass low edge, in Hz.")] = 1.0,
+    h_freq: Annotated[float, typer.Option(help="Band-pass high edge, in Hz.")] = 20.0,
+    reference: Annotated[str, typer.Option(help="'average', or the reference channel name(s), comma-separated.")] = "average",
+    sfreq: Annotated[float, typer.Option(help="Sampling rate after polyphase resampling, in Hz.")] = 256.0,
+    tmin: Annotated[float, typer.Option(help="Epoch start after feedback onset, in s.")] = 0.0,
+    tmax: Annotated[float, typer.Option(help="Epoch end after feedback onset (exclusive), in s.")] = 2.0,
+    reject_uv: Annotated[Optional[float], typer.Option(help="Drop epochs whose peak-to-peak amplitude exceeds this, in µV; default: keep all.")] = None,
+    store: StoreOption = DEFAULT_ROOT,
+    quiet: QuietOption = False,
+) -> None:
+    """Filter, re-reference, resample and epoch raw EEG into an EpochSet artefact (HDF5)."""
+    from rlihf_cli.eeg import preprocess as stage
+    from rlihf_cli.eeg.spec import SYNTHETIC_SPEC, load_spec
+
+    config = stage.PreprocessConfig(
+        l_freq=l_freq, h_freq=h_freq, reference=reference, sfreq=sfreq, tmin=tmin, tmax=tmax, reject_uv=reject_uv,
+        spec=load_spec(spec) if spec else SYNTHETIC_SPEC,
+    )
+    with _progress(quiet, "subjects") as progress:
+        epochs = stage.run(config, raw_dir, Store(store), progress)
+    if not quiet:
+        table = Table(title=f"epoch set {epochs.key[:12]}" + (" (reused)" if epochs.reused else ""))
+        for column in ("subject", "epochs", "error", "correct", "error %", "rejected"):
+            table.add_column(column, justify="right")
+        for row in epochs.summary["per_subject"]:
+            n = row["error"] + row["correct"]
+            table.add_row(row["subject"], str(n), str(row["error"]), str(row["correct"]), f"{100 * row['error'] / n:.0f}", str(row["rejected"]))
+        err.print(table)
+    _emit_key(epochs.key)
+
+
+# -- the artefact store -----------------------------------------------------------------------
+
+
+@app.command("ls")
+def list_artefacts(
+    kind: Annotated[Optional[str], typer.Argument(help="Only artefacts of this kind (epochs, decoder, policy, ...).")] = None,
+    store: StoreOption = DEFAULT_ROOT,
+) -> None:
+    """List the artefacts in the store, oldest first."""
+    s = Store(store)
+    if kind and kind not in s.kinds():
+        raise BadInput(f"store '{store}' has no artefacts of kind '{kind}'; it has: {', '.join(s.kinds()) or 'none'}.")
+    table = Table(title=f"artefacts in {store}")
+    for column in ("kind", "key", "created", "summary"):
+        table.add_column(column)
+    manifests = s.manifests(kind)
+    for m in manifests:
+        table.add_row(m["kind"], m["key"][:12], m["created_at"][:19].replace("T", " "), _summary_text(m["summary"]))
+    Console().print(table) if manifests else err.print(f"store '{store}' holds no artefacts.")
+
+
+@app.command()
+def show(key: Annotated[str, typer.Argument(help="Artefact key or unique prefix.")], store: StoreOption = DEFAULT_ROOT) -> None:
+    """Print an artefact's manifest (JSON) to stdout."""
+    sys.stdout.write(json.dumps(Store(store).find(key), indent=2, sort_keys=True) + "\n")
+
+
+@app.command()
+def verify(key: Annotated[Optional[str], typer.Argument(help="Artefact key or prefix; default: every artefact.")] = None, store: StoreOption = DEFAULT_ROOT) -> None:
+    """Re-hash payload files against their manifests; exit 1 naming each damaged file."""
+    s = Store(store)
+    manifests = [s.find(key)] if key else s.manifests()
+    damaged = 0
+    for m in manifests:
+        problems = s.verify(m)
+        damaged += bool(problems)
+        for problem in problems:
+            err.print(f"damaged: {problem}", markup=False, highlight=False, soft_wrap=True)
+    err.print(f"verified {len(manifests)} artefact(s): {len(manifests) - damaged} intact, {damaged} damaged.")
+    if damaged:
+        raise typer.Exit(1)
+
+
+@app.command()
+def gc(
+    keep_latest: Annotated[Optional[int], typer.Option(help="Keep only the N newest artefacts of each kind.")] = None,
+    kind: Annotated[Optional[str], typer.Option(help="With --keep-latest: only this kind.")] = None,
+    work: Annotated[bool, typer.Option(help="Also remove unfinished, resumable work.")] = False,
+    dry_run: Annotated[bool, typer.Option(help="Only list what would be removed.")] = False,
+    store: StoreOption = DEFAULT_ROOT,
+) -> None:
+    """Remove staging debris of crashed writers and, if asked, old artefacts."""
+    if keep_latest is not None and keep_latest < 0:
+        raise BadInput(f"--keep-latest {keep_latest} must be zero or more.")
+    if kind and keep_latest is None:
+        raise BadInput("--kind only applies together with --keep-latest N.")
+    removed = Store(store).gc(keep_latest=keep_latest, kind=kind, work=work, dry_run=dry_run)
+    for path in removed:
+        err.print(("would remove " if dry_run else "removed ") + str(path), markup=False, highlight=False)
+    err.print(f"{'would remove' if dry_run else 'removed'} {len(removed)} item(s).")
+
+
+def main() -> None:
+    """Entry point: bad input -> one sentence and exit 2."""
+    os.environ.setdefault("MNE_LOGGING_LEVEL", "WARNING")
+    try:
+        app()
+    except BadInput as exc:
+        err.print(f"error: {exc}", style="red", markup=False, highlight=False, soft_wrap=True)
+        raise SystemExit(2) from None

@@ -1,0 +1,238 @@
+"""The preprocess stage: raw recordings -> filtered, re-referenced, resampled, labelled epochs.
+
+Per the thesis: band-pass 1-20 Hz, re-reference (average), resample to 256 Hz, cut 2 s
+epochs after each feedback onset and label them error or correct. Every recording is
+checked (headers and markers only) before any is processed, so bad input fails fast;
+subjects are processed one at a time, each kept in the work directory as soon as it is
+done, so memory is bounded by one recording and an interrupted run resumes.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import h5py
+import mne
+import numpy as np
+
+from rlihf_cli.artefacts import EpochSet, SubjectEpochs
+from rlihf_cli.eeg.readers import Recording, combined_hash, find_recordings, hash_recordings, label_counts, labelled_events, read_raw
+from rlihf_cli.eeg.spec import SYNTHETIC_SPEC, DatasetSpec
+from rlihf_cli.errors import BadInput
+from rlihf_cli.progress import Progress, Silent
+from rlihf_cli.store import Store
+
+
+@dataclass(frozen=True)
+class PreprocessConfig:
+    """Options of ``rlihf preprocess`` (the thesis's values are the defaults)."""
+
+    l_freq: float = 1.0  # band-pass low edge, Hz
+    h_freq: float = 20.0  # band-pass high edge, Hz
+    reference: str = "average"  # 'average', or channel name(s), comma-separated
+    sfreq: float = 256.0  # rate after resampling (polyphase), Hz
+    tmin: float = 0.0  # epoch start relative to feedback onset, s
+    tmax: float = 2.0  # epoch end relative to feedback onset (exclusive), s
+    reject_uv: float | None = None  # drop epochs whose peak-to-peak amplitude exceeds this, µV
+    spec: DatasetSpec = field(default=SYNTHETIC_SPEC)
+
+    @property
+    def n_times(self) -> int:
+        return int(round((self.tmax - self.tmin) * self.sfreq))
+
+    @property
+    def reference_channels(self) -> str | list[str]:
+        return "average" if self.reference == "average" else [c.strip() for c in self.reference.split(",") if c.strip()]
+
+    def check(self) -> None:
+        if not 0 < self.l_freq < self.h_freq:
+            raise BadInput(f"--l-freq {self.l_freq} and --h-freq {self.h_freq} must satisfy 0 < l-freq < h-freq.")
+        if self.h_freq >= self.sfreq / 2:
+            raise BadInput(f"--h-freq {self.h_freq} Hz must be below the Nyquist frequency of --sfreq {self.sfreq} Hz.")
+        if self.n_times < 2:
+            raise BadInput(f"--tmin {self.tmin} and --tmax {self.tmax} give an epoch shorter than two samples.")
+        if self.reject_uv is not None and self.reject_uv <= 0:
+            raise BadInput(f"--reject-uv {self.reject_uv} must be a positive amplitude in µV.")
+        if not self.reference_channels:
+            raise BadInput("--reference is empty; give 'average' or channel names.")
+
+    def to_config(self) -> dict[str, Any]:
+        return {
+            "l_freq": self.l_freq,
+            "h_freq": self.h_freq,
+            "filter": "mne-fir-firwin-zero-phase",
+            "reference": self.reference,
+            "sfreq": self.sfreq,
+            "resample": "polyphase",
+            "tmin": self.tmin,
+            "tmax": self.tmax,
+            "n_times": self.n_times,
+            "baseline": None,
+            "reject_uv": self.reject_uv,
+            "spec": self.spec.to_config(),
+        }
+
+
+def _channels_of(raw: mne.io.BaseRaw, spec: DatasetSpec, path: Path) -> list[str]:
+    if spec.channels is None:
+        return [raw.ch_names[i] for i in mne.pick_types(raw.info, eeg=True)]
+    missing = [c for c in spec.channels if c not in raw.ch_names]
+    if missing:
+        raise BadInput(f"{path}: lacks channel(s) {', '.join(missing)} named in spec '{spec.name}'.")
+    return list(spec.channels)
+
+
+def check_recordings(recordings: list[Recording], config: PreprocessConfig) -> list[str]:
+    """Open every header and marker file; raise on the first problem. Returns the channel list."""
+    spec = config.spec
+    channels: list[str] | None = None
+    first: Path | None = None
+    per_subject: dict[str, list[int]] = {}
+    for rec in recordings:
+        raw = read_raw(rec, spec.reader, preload=False)
+        sfreq = raw.info["sfreq"]
+        if sfreq < config.sfreq:
+            raise BadInput(f"{rec.path}: sampling rate {sfreq:g} Hz is below the target --sfreq {config.sfreq:g} Hz.")
+        picked = _channels_of(raw, spec, rec.path)
+        if not picked:
+            raise BadInput(f"{rec.path}: has no EEG channels.")
+        if config.reference != "average":
+            missing = [c for c in config.reference_channels if c not in picked]
+            if missing:
+                raise BadInput(f"{rec.path}: --reference channel(s) {', '.join(missing)} are not among its EEG channels.")
+        if channels is None:
+            channels, first = picked, rec.path
+        elif picked != channels:
+            raise BadInput(
+                f"{rec.path}: its channels ({', '.join(picked[:4])}, ...; {len(picked)} in all) differ from those of {first} "
+                f"({len(channels)}); list the channels to keep in a spec's 'channels'."
+            )
+        n_error, n_correct, descriptions = label_counts(raw, spec)
+        if n_error + n_correct == 0:
+            shown = ", ".join(descriptions[:8]) or "none"
+            raise BadInput(
+                f"{rec.path}: has no feedback markers (error codes {list(spec.error_codes)}, correct codes "
+                f"{list(spec.correct_codes)} in spec '{spec.name}'); its markers are: {shown}."
+            )
+        counts = per_subject.setdefault(rec.subject, [0, 0])
+        counts[0] += n_error
+        counts[1] += n_correct
+    for subject, (n_error, n_correct) in per_subject.items():
+        if n_error == 0 or n_correct == 0:
+            absent = "error" if n_error == 0 else "correct"
+            files = ", ".join(str(r.path) for r in recordings if r.subject == subject)
+            raise BadInput(f"{files}: has no {absent} feedback markers, so subject {subject} cannot be labelled both ways.")
+    assert channels is not None
+    return channels
+
+
+def preprocess_recording(rec: Recording, config: PreprocessConfig, channels: list[str]) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    """One file through the MNE pipeline: (X float32, y, onset samples, rejected count)."""
+    raw = read_raw(rec, config.spec.reader, preload=True)
+    raw.pick(channels)
+    raw.filter(config.l_freq, config.h_freq, picks="all", n_jobs=1, verbose="error")
+    raw.set_eeg_reference(config.reference_channels, projection=False, verbose="error")
+    raw.resample(config.sfreq, method="polyphase", verbose="error")
+    events = labelled_events(raw, config.spec)
+    epochs = mne.Epochs(
+        raw,
+        events,
+        event_id={k: v for k, v in {"correct": 1, "error": 2}.items() if v in events[:, 2]},
+        tmin=config.tmin,
+        tmax=config.tmin + (config.n_times - 1) / config.sfreq,
+        baseline=None,
+        reject=None if config.reject_uv is None else {"eeg": config.reject_uv * 1e-6},
+        picks="all",
+        preload=True,
+        verbose="error",
+    )
+    rejected = sum(1 for log in epochs.drop_log if log and log[0] not in ("NO_DATA", "TOO_SHORT", "IGNORED"))
+    if len(epochs):
+        X = epochs.get_data(copy=False).astype(np.float32)
+    else:  # every epoch rejected
+        X = np.zeros((0, len(channels), config.n_times), np.float32)
+    y = (epochs.events[:, 2] == 2).astype(np.int8)
+    onset = epochs.events[:, 0] - raw.first_samp
+    return X, y, onset, rejected
+
+
+def preprocess_subject(subject: str, recordings: list[Recording], config: PreprocessConfig, channels: list[str], hashes: dict[Path, str], raw_dir: Path) -> SubjectEpochs:
+    parts = [preprocess_recording(rec, config, channels) for rec in recordings]
+    X = np.concatenate([p[0] for p in parts]) if parts else np.zeros((0, len(channels), config.n_times), np.float32)
+    y = np.concatenate([p[1] for p in parts])
+    if not (y == 1).any() or not (y == 0).any():
+        absent = "error" if not (y == 1).any() else "correct"
+        raise BadInput(
+            f"subject {subject}: peak-to-peak rejection at --reject-uv {config.reject_uv} left no {absent} epochs; raise the threshold."
+        )
+    return SubjectEpochs(
+        subject=subject,
+        X=X,
+        y=y,
+        onset=np.concatenate([p[2] for p in parts]),
+        run=np.concatenate([np.full(len(p[1]), i, np.int16) for i, p in enumerate(parts)]),
+        sources=[{"file": rec.path.relative_to(raw_dir).as_posix(), "sha256": hashes[rec.path]} for rec in recordings],
+        n_rejected=sum(p[3] for p in parts),
+    )
+
+
+def _save_part(path: Path, subject: SubjectEpochs) -> None:
+    tmp = path.with_suffix(f".tmp{os.getpid()}")
+    with h5py.File(tmp, "w") as h5:
+        subject.write(h5.create_group("subject"))
+    os.replace(tmp, path)
+
+
+def _load_part(path: Path) -> SubjectEpochs:
+    with h5py.File(path, "r") as h5:
+        return SubjectEpochs.read(h5["subject"])
+
+
+def run(config: PreprocessConfig, raw_dir: Path, store: Store, progress: Progress | None = None) -> EpochSet:
+    """Preprocess every recording in ``raw_dir`` into an EpochSet (reused if already stored)."""
+    progress = progress or Silent()
+    config.check()
+    raw_dir = Path(raw_dir)
+    recordings = find_recordings(raw_dir, config.spec)
+    hashes = hash_recordings(recordings, raw_dir)
+    subjects: dict[str, list[Recording]] = {}
+    for rec in recordings:
+        subjects.setdefault(rec.subject, []).append(rec)
+
+    def build(staging: Path, work: Path) -> dict:
+        channels = check_recordings(recordings, config)
+        work.mkdir(parents=True, exist_ok=True)
+        progress.start("preprocess", len(subjects))
+        for subject, recs in subjects.items():
+            part = work / f"sub-{subject}.h5"
+            if part.is_file():
+                progress.note(f"sub-{subject}: resumed from an earlier, interrupted run")
+            else:
+                _save_part(part, preprocess_subject(subject, recs, config, channels, hashes, raw_dir))
+            progress.advance()
+        attrs = {
+            "sfreq": config.sfreq,
+            "ch_names": channels,
+            "l_freq": config.l_freq,
+            "h_freq": config.h_freq,
+            "reference": config.reference,
+            "tmin": config.tmin,
+            "tmax": config.tmax,
+            "n_times": config.n_times,
+            "unit": "V",
+            "labels": "1 = error, 0 = correct",
+            "spec": config.spec.name,
+            "source_sha256": combined_hash(hashes, raw_dir),
+        }
+        summary = EpochSet.save(staging, attrs, (_load_part(work / f"sub-{s}.h5") for s in subjects))
+        summary.update(channels=len(channels), n_times=config.n_times, sfreq=config.sfreq)
+        return summary
+
+    directory, reused = store.produce(
+        EpochSet.kind, EpochSet.schema_version, config.to_config(), {"raw": combined_hash(hashes, raw_dir)}, build,
+        on_wait=lambda: progress.note("another process is computing this epoch set; waiting for it"),
+    )
+    return EpochSet.load(directory, reused)

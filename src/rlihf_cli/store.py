@@ -1,0 +1,248 @@
+"""Content-hashed artefact store.
+
+An artefact is identified by the sha256 of the canonical JSON of its kind, schema
+version, full configuration and input keys, so an unchanged stage is never run
+twice. Artefacts are written into a staging directory and renamed into place, so a
+reader never sees half of one; a per-key ``flock`` makes concurrent requests for the
+same artefact compute it once.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import hashlib
+import json
+import os
+import shutil
+import time
+import uuid
+from contextlib import contextmanager
+from datetime import datetime, timezone
+from importlib import metadata
+from pathlib import Path
+from typing import Any, Callable, Iterator
+
+from rlihf_cli.errors import BadInput
+
+MANIFEST = "manifest.json"
+STAGING = ".staging"
+LOCKS = ".locks"
+WORK = ".work"
+RECORDED_PACKAGES = ("rlihf", "torch", "stable-baselines3", "robosuite", "mujoco", "mne", "numpy")
+DEFAULT_ROOT = Path("artifacts")
+
+
+def canonical_json(obj: Any) -> str:
+    """JSON with sorted keys and no whitespace: equal objects give equal strings."""
+    return json.dumps(obj, sort_keys=True, separators=(",", ":"), ensure_ascii=False, allow_nan=False)
+
+
+def artefact_key(kind: str, schema_version: int, config: dict, inputs: dict[str, str]) -> str:
+    """The sha256 hex digest that names an artefact."""
+    identity = {"kind": kind, "schema_version": schema_version, "config": config, "inputs": inputs}
+    return hashlib.sha256(canonical_json(identity).encode("utf-8")).hexdigest()
+
+
+def sha256_file(path: Path, chunk: int = 1 << 22) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as fh:
+        while block := fh.read(chunk):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def package_versions() -> dict[str, str | None]:
+    """Installed versions of the packages that shape results (read from metadata, no import)."""
+    versions: dict[str, str | None] = {}
+    for name in RECORDED_PACKAGES:
+        try:
+            versions[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            versions[name] = None
+    return versions
+
+
+def payload_files(directory: Path) -> dict[str, dict[str, Any]]:
+    """sha256 and size of every file below ``directory`` except the manifest."""
+    files = {}
+    for path in sorted(p for p in directory.rglob("*") if p.is_file()):
+        rel = path.relative_to(directory).as_posix()
+        if rel != MANIFEST:
+            files[rel] = {"sha256": sha256_file(path), "size": path.stat().st_size}
+    return files
+
+
+class Store:
+    """A directory of artefacts laid out as ``<root>/<kind>/<key>/``."""
+
+    def __init__(self, root: Path | str = DEFAULT_ROOT):
+        self.root = Path(root)
+
+    # -- paths --------------------------------------------------------------
+    def artefact_dir(self, kind: str, key: str) -> Path:
+        return self.root / kind / key
+
+    def work_dir(self, key: str) -> Path:
+        """Scratch space that survives interruption, so a rerun resumes there."""
+        return self.root / WORK / key
+
+    # -- writing ------------------------------------------------------------
+    @contextmanager
+    def lock(self, key: str, on_wait: Callable[[], None] | None = None) -> Iterator[None]:
+        """Hold the per-key lock; a second process blocks here until the first is done."""
+        lock_dir = self.root / LOCKS
+        lock_dir.mkdir(parents=True, exist_ok=True)
+        with open(lock_dir / f"{key}.lock", "a+") as fh:
+            try:
+                fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                if on_wait is not None:
+                    on_wait()
+                fcntl.flock(fh, fcntl.LOCK_EX)
+            try:
+                yield
+            finally:
+                fcntl.flock(fh, fcntl.LOCK_UN)
+
+    def produce(
+        self,
+        kind: str,
+        schema_version: int,
+        config: dict,
+        inputs: dict[str, str],
+        build: Callable[[Path, Path], dict],
+        on_wait: Callable[[], None] | None = None,
+    ) -> tuple[Path, bool]:
+        """Return the artefact directory for these inputs and config, building it if absent.
+
+        ``build(staging_dir, work_dir)`` writes the payload into ``staging_dir`` and returns a
+        short summary; it may keep resumable partial results in ``work_dir`` (not created
+        for it), which is removed once the artefact is stored. Returns ``(directory,
+        reused)``. If ``build`` raises, nothing is stored.
+        """
+        key = artefact_key(kind, schema_version, config, inputs)
+        final = self.artefact_dir(kind, key)
+        if (final / MANIFEST).is_file():
+            return final, True
+        with self.lock(key, on_wait):
+            if (final / MANIFEST).is_file():  # another process built it while we waited
+                return final, True
+            staging = self.root / STAGING / f"{key}.{os.getpid()}.{uuid.uuid4().hex[:8]}"
+            staging.mkdir(parents=True)
+            try:
+                started = time.perf_counter()
+                summary = build(staging, self.work_dir(key))
+                manifest = {
+                    "kind": kind,
+                    "key": key,
+                    "schema_version": schema_version,
+                    "config": config,
+                    "inputs": inputs,
+                    "files": payload_files(staging),
+                    "versions": package_versions(),
+                    "wall_time_s": round(time.perf_counter() - started, 3),
+                    "created_at": datetime.now(timezone.utc).isoformat(timespec="microseconds"),
+                    "summary": summary,
+                }
+                (staging / MANIFEST).write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n")
+                final.parent.mkdir(parents=True, exist_ok=True)
+                os.rename(staging, final)
+            except BaseException:
+                shutil.rmtree(staging, ignore_errors=True)
+                raise
+            shutil.rmtree(self.work_dir(key), ignore_errors=True)
+        return final, False
+
+    # -- reading ------------------------------------------------------------
+    def kinds(self) -> list[str]:
+        if not self.root.is_dir():
+            return []
+        return sorted(p.name for p in self.root.iterdir() if p.is_dir() and not p.name.startswith("."))
+
+    def manifests(self, kind: str | None = None) -> list[dict]:
+        """Every complete artefact's manifest, oldest first."""
+        found = []
+        for k in [kind] if kind else self.kinds():
+            kind_dir = self.root / k
+            if not kind_dir.is_dir():
+                continue
+            for directory in kind_dir.iterdir():
+                manifest_path = directory / MANIFEST
+                if manifest_path.is_file():
+                    found.append(json.loads(manifest_path.read_text()))
+        return sorted(found, key=lambda m: m["created_at"])
+
+    def find(self, prefix: str, kind: str | None = None) -> dict:
+        """The manifest whose key starts with ``prefix`` (like a git revision)."""
+        prefix = prefix.strip().lower()
+        if not prefix:
+            raise BadInput("the artefact key is empty; give a key or a unique prefix of one.")
+        matches = [m for m in self.manifests(kind) if m["key"].startswith(prefix)]
+        what = f"{kind} artefact" if kind else "artefact"
+        if not matches:
+            raise BadInput(f"no {what} in store '{self.root}' has a key starting with '{prefix}'.")
+        if len(matches) > 1:
+            raise BadInput(f"key prefix '{prefix}' is ambiguous: it matches {len(matches)} artefacts in store '{self.root}'; give more characters.")
+        return matches[0]
+
+    def newest(self, kind: str, where: Callable[[dict], bool] | None = None) -> dict | None:
+        """The most recent manifest of ``kind`` that satisfies ``where`` (on the manifest)."""
+        candidates = [m for m in self.manifests(kind) if where is None or where(m)]
+        return candidates[-1] if candidates else None
+
+    def directory_of(self, manifest: dict) -> Path:
+        return self.artefact_dir(manifest["kind"], manifest["key"])
+
+    # -- checking and cleaning ----------------------------------------------
+    def verify(self, manifest: dict) -> list[str]:
+        """Problems found by re-hashing the payload: an empty list means intact."""
+        directory = self.directory_of(manifest)
+        problems = []
+        recorded = manifest["files"]
+        actual = {p.relative_to(directory).as_posix() for p in directory.rglob("*") if p.is_file()}
+        for rel, meta in sorted(recorded.items()):
+            path = directory / rel
+            if not path.is_file():
+                problems.append(f"{path}: missing")
+            elif path.stat().st_size != meta["size"]:
+                problems.append(f"{path}: size {path.stat().st_size} bytes, manifest says {meta['size']}")
+            elif sha256_file(path) != meta["sha256"]:
+                problems.append(f"{path}: sha256 does not match the manifest")
+        for rel in sorted(actual - set(recorded) - {MANIFEST}):
+            problems.append(f"{directory / rel}: not listed in the manifest")
+        return problems
+
+    def _unlocked(self, key: str) -> bool:
+        """True if no process holds the lock for ``key`` (so its staging is stale)."""
+        lock_path = self.root / LOCKS / f"{key}.lock"
+        if not lock_path.exists():
+            return True
+        with open(lock_path, "a+") as fh:
+            try:
+                fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                return False
+            fcntl.flock(fh, fcntl.LOCK_UN)
+            return True
+
+    def gc(self, keep_latest: int | None = None, kind: str | None = None, work: bool = False, dry_run: bool = False) -> list[Path]:
+        """Remove staging debris of dead writers, and optionally old artefacts and stale work.
+
+        With ``keep_latest=N`` only the N newest artefacts of each kind (or of ``kind``)
+        are kept. With ``work=True`` unfinished resumable work is removed too.
+        Returns what was (or, with ``dry_run``, would be) removed.
+        """
+        doomed: list[Path] = []
+        staging_root = self.root / STAGING
+        if staging_root.is_dir():
+            doomed += [p for p in sorted(staging_root.iterdir()) if self._unlocked(p.name.split(".")[0])]
+        if work and (self.root / WORK).is_dir():
+            doomed += [p for p in sorted((self.root / WORK).iterdir()) if self._unlocked(p.name)]
+        if keep_latest is not None:
+            for k in [kind] if kind else self.kinds():
+                manifests = self.manifests(k)
+                doomed += [self.directory_of(m) for m in manifests[: max(0, len(manifests) - keep_latest)]]
+        if not dry_run:
+            for path in doomed:
+                shutil.rmtree(path, ignore_errors=True)
+        return doomed

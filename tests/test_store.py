@@ -1,0 +1,224 @@
+"""The content-hashed store: keys, atomic writes, locking, verification, resolution, gc."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import pytest
+
+from rlihf_cli.errors import BadInput
+from rlihf_cli.store import MANIFEST, RECORDED_PACKAGES, Store, artefact_key
+
+
+def write_payload(text: str):
+    def build(staging: Path, work: Path) -> dict:
+        (staging / "payload.txt").write_text(text)
+        (staging / "sub").mkdir()
+        (staging / "sub" / "more.bin").write_bytes(b"\x00\x01\x02" * 10)
+        return {"items": 3}
+
+    return build
+
+
+def test_key_is_sha256_of_canonical_json():
+    config = {"b": 2, "a": [1.5, "x"], "nested": {"z": None, "y": True}}
+    expected = hashlib.sha256(
+        b'{"config":{"a":[1.5,"x"],"b":2,"nested":{"y":true,"z":null}},"inputs":{"raw":"abc"},"kind":"epochs","schema_version":1}'
+    ).hexdigest()
+    assert artefact_key("epochs", 1, config, {"raw": "abc"}) == expected
+    reordered = {"nested": {"y": True, "z": None}, "a": [1.5, "x"], "b": 2}
+    assert artefact_key("epochs", 1, reordered, {"raw": "abc"}) == expected
+
+
+def test_changed_config_input_kind_or_schema_changes_key():
+    base = artefact_key("epochs", 1, {"l_freq": 1.0}, {"raw": "abc"})
+    assert artefact_key("epochs", 1, {"l_freq": 2.0}, {"raw": "abc"}) != base
+    assert artefact_key("epochs", 1, {"l_freq": 1.0}, {"raw": "abd"}) != base
+    assert artefact_key("decoder", 1, {"l_freq": 1.0}, {"raw": "abc"}) != base
+    assert artefact_key("epochs", 2, {"l_freq": 1.0}, {"raw": "abc"}) != base
+
+
+def test_produce_writes_manifest_and_reuses(tmp_path):
+    store = Store(tmp_path / "store")
+    calls = []
+
+    def build(staging, work):
+        calls.append(1)
+        return write_payload("hello")(staging, work)
+
+    directory, reused = store.produce("thing", 1, {"x": 1}, {"raw": "r"}, build)
+    assert not reused and calls == [1]
+    key = artefact_key("thing", 1, {"x": 1}, {"raw": "r"})
+    assert directory == tmp_path / "store" / "thing" / key
+    manifest = json.loads((directory / MANIFEST).read_text())
+    assert manifest["key"] == key and manifest["kind"] == "thing" and manifest["schema_version"] == 1
+    assert manifest["config"] == {"x": 1} and manifest["inputs"] == {"raw": "r"}
+    assert manifest["summary"] == {"items": 3}
+    assert set(manifest["files"]) == {"payload.txt", "sub/more.bin"}
+    assert manifest["files"]["payload.txt"] == {"sha256": hashlib.sha256(b"hello").hexdigest(), "size": 5}
+    assert set(manifest["versions"]) == set(RECORDED_PACKAGES)
+    assert manifest["versions"]["numpy"] is not None
+    assert manifest["wall_time_s"] >= 0 and manifest["created_at"].endswith("+00:00")
+
+    again, reused = store.produce("thing", 1, {"x": 1}, {"raw": "r"}, build)
+    assert reused and again == directory and calls == [1]
+    assert not list((tmp_path / "store" / ".staging").iterdir())
+
+
+def test_failed_build_leaves_nothing(tmp_path):
+    store = Store(tmp_path / "store")
+
+    def build(staging, work):
+        (staging / "half.txt").write_text("partial")
+        raise BadInput("bad file x.")
+
+    with pytest.raises(BadInput):
+        store.produce("thing", 1, {}, {}, build)
+    assert store.manifests() == []
+    assert not (tmp_path / "store" / "thing").exists()
+    assert not list((tmp_path / "store" / ".staging").iterdir())
+
+
+WRITER = textwrap.dedent(
+    """
+    import sys, time
+    from pathlib import Path
+    from rlihf_cli.store import Store
+
+    root, marker, count_file, sleep = sys.argv[1], Path(sys.argv[2]), Path(sys.argv[3]), float(sys.argv[4])
+
+    def build(staging, work):
+        with open(count_file, "a") as fh:
+            fh.write("computed\\n")
+        (staging / "part.txt").write_text("first half")
+        marker.write_text("ready")
+        time.sleep(sleep)
+        (staging / "rest.txt").write_text("second half")
+        return {}
+
+    directory, reused = Store(root).produce("thing", 1, {"x": 1}, {}, build)
+    print(directory.name, reused)
+    """
+)
+
+
+def _spawn(tmp_path: Path, name: str, sleep: float) -> subprocess.Popen:
+    script = tmp_path / "writer.py"
+    script.write_text(WRITER)
+    return subprocess.Popen(
+        [sys.executable, str(script), str(tmp_path / "store"), str(tmp_path / f"{name}.ready"), str(tmp_path / "count.txt"), str(sleep)],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+
+
+def _wait_for(path: Path, timeout: float = 30.0) -> None:
+    deadline = time.monotonic() + timeout
+    while not path.exists():
+        assert time.monotonic() < deadline, f"{path} never appeared"
+        time.sleep(0.02)
+
+
+def test_killed_writer_leaves_no_artefact_and_gc_cleans(tmp_path):
+    proc = _spawn(tmp_path, "a", sleep=60)
+    _wait_for(tmp_path / "a.ready")
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    store = Store(tmp_path / "store")
+    assert store.manifests() == []
+    debris = list((tmp_path / "store" / ".staging").iterdir())
+    assert len(debris) == 1 and (debris[0] / "part.txt").exists()
+    assert store.gc() == debris
+    assert not debris[0].exists()
+    # and the next writer computes it cleanly
+    done = _spawn(tmp_path, "b", sleep=0)
+    out, _ = done.communicate(timeout=60)
+    assert out.split()[1] == "False" and len(store.manifests()) == 1
+
+
+def test_gc_spares_staging_of_a_live_writer(tmp_path):
+    proc = _spawn(tmp_path, "a", sleep=60)
+    try:
+        _wait_for(tmp_path / "a.ready")
+        store = Store(tmp_path / "store")
+        assert store.gc() == []
+        assert len(list((tmp_path / "store" / ".staging").iterdir())) == 1
+    finally:
+        proc.kill()
+        proc.wait()
+
+
+def test_two_processes_compute_once(tmp_path):
+    first = _spawn(tmp_path, "a", sleep=1.5)
+    _wait_for(tmp_path / "a.ready")
+    second = _spawn(tmp_path, "b", sleep=0)
+    out_a, _ = first.communicate(timeout=60)
+    out_b, _ = second.communicate(timeout=60)
+    key_a, reused_a = out_a.split()
+    key_b, reused_b = out_b.split()
+    assert key_a == key_b
+    assert (reused_a, reused_b) == ("False", "True")
+    assert (tmp_path / "count.txt").read_text().count("computed") == 1
+    assert not (tmp_path / "b.ready").exists()
+
+
+def test_verify_catches_flipped_byte(tmp_path, cli):
+    store = Store(tmp_path / "store")
+    directory, _ = store.produce("thing", 1, {}, {}, write_payload("payload bytes"))
+    manifest = store.manifests()[0]
+    assert store.verify(manifest) == []
+    code, _, err = cli("verify", "--store", tmp_path / "store")
+    assert code == 0 and "1 intact, 0 damaged" in err
+
+    target = directory / "sub" / "more.bin"
+    data = bytearray(target.read_bytes())
+    data[4] ^= 0x01
+    target.write_bytes(bytes(data))
+    problems = store.verify(manifest)
+    assert len(problems) == 1 and "more.bin" in problems[0] and "sha256" in problems[0]
+    code, _, err = cli("verify", manifest["key"][:8], "--store", tmp_path / "store")
+    assert code == 1 and "more.bin" in err
+
+    target.unlink()
+    assert "missing" in store.verify(manifest)[0]
+
+
+def test_find_by_prefix_and_newest_matching(tmp_path):
+    store = Store(tmp_path / "store")
+    keys = []
+    for x in range(17):  # 17 keys over 16 hex digits: some first digit is shared (pigeonhole)
+        directory, _ = store.produce("thing", 1, {"x": x, "even": x % 2 == 0}, {}, write_payload(str(x)))
+        keys.append(directory.name)
+    assert store.find(keys[3][:10])["key"] == keys[3]
+    assert store.find(keys[3].upper())["key"] == keys[3]
+    with pytest.raises(BadInput, match="no artefact"):
+        store.find("zzzz")
+    shared = next(d for d in "0123456789abcdef" if sum(k.startswith(d) for k in keys) >= 2)
+    with pytest.raises(BadInput, match="ambiguous"):
+        store.find(shared)
+    assert store.newest("thing")["key"] == keys[-1]
+    assert store.newest("thing", lambda m: m["config"]["even"])["key"] == keys[16]
+    assert store.newest("thing", lambda m: m["config"]["x"] == 5)["key"] == keys[5]
+    assert store.newest("other") is None
+
+
+def test_gc_keep_latest(tmp_path):
+    store = Store(tmp_path / "store")
+    for x in range(4):
+        store.produce("thing", 1, {"x": x}, {}, write_payload(str(x)))
+    store.produce("other", 1, {}, {}, write_payload("o"))
+    newest_two = [m["key"] for m in store.manifests("thing")[-2:]]
+    assert len(store.gc(keep_latest=2, kind="thing", dry_run=True)) == 2
+    assert len(store.manifests("thing")) == 4
+    removed = store.gc(keep_latest=2, kind="thing")
+    assert len(removed) == 2
+    assert [m["key"] for m in store.manifests("thing")] == newest_two
+    assert len(store.manifests("other")) == 1
