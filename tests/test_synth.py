@@ -88,3 +88,24 @@ def test_errp_present_in_error_minus_correct_at_fcz(tmp_path):
     assert negative < -2 * late_sd and negative < -1.0
     assert positive > 2 * late_sd and positive > 1.0
     assert 0.2 <= t[np.argmin(np.where((t >= 0.15) & (t <= 0.3), diff, np.inf))] <= 0.3
+
+
+def test_interrupted_synthesis_keeps_finished_subjects(tmp_path):
+    config = SynthConfig(subjects=3, minutes=0.5, seed=8)
+    synthesise_cohort(tmp_path / "whole", config)
+
+    def stop_after_first(truth):
+        raise KeyboardInterrupt
+
+    partial = tmp_path / "partial"
+    try:
+        synthesise_cohort(partial, config, on_subject=stop_after_first)
+    except KeyboardInterrupt:
+        pass
+    recorded = json.loads((partial / "ground_truth.json").read_text())
+    assert recorded["complete"] is False and [s["subject"] for s in recorded["subjects"]] == ["01"]
+    first_written = (partial / "sub-01.eeg").stat().st_mtime_ns
+
+    synthesise_cohort(partial, config)
+    assert (partial / "sub-01.eeg").stat().st_mtime_ns == first_written  # kept, not redone
+    assert _bytes_of(partial) == _bytes_of(tmp_path / "whole")

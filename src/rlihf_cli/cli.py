@@ -65,7 +65,7 @@ def synth_eeg(
     quiet: QuietOption = False,
 ) -> None:
     """Write the built-in synthetic ErrP cohort as BrainVision files (32 channels, actiChamp layout)."""
-    from rlihf_cli.eeg.synth import GROUND_TRUTH_FILE, SynthConfig, synthesise_cohort
+    from rlihf_cli.eeg.synth import GROUND_TRUTH_FILE, SynthConfig, finished_subjects, synthesise_cohort
 
     if subjects < 1:
         raise BadInput(f"--subjects {subjects} must be at least 1.")
@@ -74,16 +74,23 @@ def synth_eeg(
     if sfreq < 100:
         raise BadInput(f"--sfreq {sfreq} Hz is too low for EEG; give at least 100 Hz.")
     config = SynthConfig(subjects=subjects, minutes=minutes, seed=seed, sfreq=sfreq)
-    truth_path = out_dir / GROUND_TRUTH_FILE
-    if truth_path.is_file():
-        existing = json.loads(truth_path.read_text()).get("config")
-        complete = all((out_dir / f"sub-{i + 1:02d}{ext}").is_file() for i in range(subjects) for ext in (".vhdr", ".vmrk", ".eeg"))
-        if existing == config.__dict__ and complete:
-            err.print(f"{out_dir} already holds this cohort (seed {seed}); nothing to do.")
-            sys.stdout.write(f"{out_dir}\n")
-            return
+    if out_dir.exists() and not out_dir.is_dir():
+        raise BadInput(f"{out_dir} exists and is not a directory.")
+    if out_dir.is_dir() and any(out_dir.iterdir()) and not (out_dir / GROUND_TRUTH_FILE).is_file():
+        raise BadInput(f"{out_dir} already holds files that synth-eeg did not write; choose an empty or new directory.")
+    done = finished_subjects(out_dir, config)
+    if done is None:
         if not overwrite:
-            raise BadInput(f"{out_dir} already holds a cohort with other settings ({existing}); pass --overwrite or choose another directory.")
+            raise BadInput(f"{out_dir} already holds a synthetic cohort with other settings; pass --overwrite or choose another directory.")
+        for old in [*out_dir.glob("sub-*.vhdr"), *out_dir.glob("sub-*.vmrk"), *out_dir.glob("sub-*.eeg"), out_dir / GROUND_TRUTH_FILE]:
+            old.unlink()
+        done = {}
+    if len(done) == subjects:
+        err.print(f"{out_dir} already holds this cohort (seed {seed}); nothing to do.")
+        sys.stdout.write(f"{out_dir}\n")
+        return
+    if done:
+        err.print(f"{out_dir}: keeping {len(done)} subject(s) finished by an earlier, interrupted run.")
     with _progress(quiet, "subjects") as progress:
         progress.start("synthesise", subjects)
         truths = synthesise_cohort(out_dir, config, on_subject=lambda t: progress.advance())

@@ -43,12 +43,9 @@ def artefact_key(kind: str, schema_version: int, config: dict, inputs: dict[str,
     return hashlib.sha256(canonical_json(identity).encode("utf-8")).hexdigest()
 
 
-def sha256_file(path: Path, chunk: int = 1 << 22) -> str:
-    digest = hashlib.sha256()
+def sha256_file(path: Path) -> str:
     with open(path, "rb") as fh:
-        while block := fh.read(chunk):
-            digest.update(block)
-    return digest.hexdigest()
+        return hashlib.file_digest(fh, "sha256").hexdigest()  # reads into one reused buffer, GIL released
 
 
 def package_versions() -> dict[str, str | None]:

@@ -10,9 +10,10 @@ done, so memory is bounded by one recording and an interrupted run resumes.
 from __future__ import annotations
 
 import os
+import threading
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import h5py
 import mne
@@ -85,14 +86,19 @@ def _channels_of(raw: mne.io.BaseRaw, spec: DatasetSpec, path: Path) -> list[str
     return list(spec.channels)
 
 
-def check_recordings(recordings: list[Recording], config: PreprocessConfig) -> list[str]:
-    """Open every header and marker file; raise on the first problem. Returns the channel list."""
+def check_recordings(recordings: list[Recording], config: PreprocessConfig) -> tuple[list[str], dict[Path, mne.io.BaseRaw]]:
+    """Open every header and marker file; raise on the first problem.
+
+    Returns the channel list and the opened (not yet loaded) recordings, so that
+    processing does not parse the headers again.
+    """
     spec = config.spec
+    opened: dict[Path, mne.io.BaseRaw] = {}
     channels: list[str] | None = None
     first: Path | None = None
     per_subject: dict[str, list[int]] = {}
     for rec in recordings:
-        raw = read_raw(rec, spec.reader, preload=False)
+        raw = opened[rec.path] = read_raw(rec, spec.reader, preload=False)
         sfreq = raw.info["sfreq"]
         if sfreq < config.sfreq:
             raise BadInput(f"{rec.path}: sampling rate {sfreq:g} Hz is below the target --sfreq {config.sfreq:g} Hz.")
@@ -126,14 +132,15 @@ def check_recordings(recordings: list[Recording], config: PreprocessConfig) -> l
             files = ", ".join(str(r.path) for r in recordings if r.subject == subject)
             raise BadInput(f"{files}: has no {absent} feedback markers, so subject {subject} cannot be labelled both ways.")
     assert channels is not None
-    return channels
+    return channels, opened
 
 
-def preprocess_recording(rec: Recording, config: PreprocessConfig, channels: list[str]) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
-    """One file through the MNE pipeline: (X float32, y, onset samples, rejected count)."""
-    raw = read_raw(rec, config.spec.reader, preload=True)
-    raw.pick(channels)
-    raw.filter(config.l_freq, config.h_freq, picks="all", n_jobs=1, verbose="error")
+def preprocess_recording(raw: mne.io.BaseRaw, config: PreprocessConfig, channels: list[str]) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    """One opened recording through the MNE pipeline: (X float32, y, onset samples, rejected count)."""
+    raw.load_data(verbose="error")
+    if raw.ch_names != channels:  # picking copies the data, and MNE is slower on the copy: only when needed
+        raw.pick(channels)
+    raw.filter(config.l_freq, config.h_freq, n_jobs=1, verbose="error")
     raw.set_eeg_reference(config.reference_channels, projection=False, verbose="error")
     raw.resample(config.sfreq, method="polyphase", verbose="error")
     events = labelled_events(raw, config.spec)
@@ -159,8 +166,17 @@ def preprocess_recording(rec: Recording, config: PreprocessConfig, channels: lis
     return X, y, onset, rejected
 
 
-def preprocess_subject(subject: str, recordings: list[Recording], config: PreprocessConfig, channels: list[str], hashes: dict[Path, str], raw_dir: Path) -> SubjectEpochs:
-    parts = [preprocess_recording(rec, config, channels) for rec in recordings]
+def preprocess_subject(
+    subject: str,
+    recordings: list[Recording],
+    opened: dict[Path, mne.io.BaseRaw],
+    config: PreprocessConfig,
+    channels: list[str],
+    hashes: dict[Path, str],
+    raw_dir: Path,
+) -> SubjectEpochs:
+    """All runs of one subject; each opened recording is released once processed."""
+    parts = [preprocess_recording(opened.pop(rec.path), config, channels) for rec in recordings]
     X = np.concatenate([p[0] for p in parts]) if parts else np.zeros((0, len(channels), config.n_times), np.float32)
     y = np.concatenate([p[1] for p in parts])
     if not (y == 1).any() or not (y == 0).any():
@@ -191,19 +207,46 @@ def _load_part(path: Path) -> SubjectEpochs:
         return SubjectEpochs.read(h5["subject"])
 
 
+def _hash_in_background(recordings: list[Recording], raw_dir: Path) -> Callable[[], dict[Path, str]]:
+    """Hash the files on another core while the headers are checked; returns a waiter.
+
+    A daemon thread, so a bad-input exit does not wait for it; sha256 releases the GIL.
+    """
+    result: dict[str, Any] = {}
+
+    def work() -> None:
+        try:
+            result["hashes"] = hash_recordings(recordings, raw_dir)
+        except BaseException as exc:  # handed to the waiting thread
+            result["error"] = exc
+
+    thread = threading.Thread(target=work, name="rlihf-hash", daemon=True)
+    thread.start()
+
+    def wait() -> dict[Path, str]:
+        thread.join()
+        if "error" in result:
+            raise result["error"]
+        return result["hashes"]
+
+    return wait
+
+
 def run(config: PreprocessConfig, raw_dir: Path, store: Store, progress: Progress | None = None) -> EpochSet:
     """Preprocess every recording in ``raw_dir`` into an EpochSet (reused if already stored)."""
     progress = progress or Silent()
     config.check()
     raw_dir = Path(raw_dir)
     recordings = find_recordings(raw_dir, config.spec)
-    hashes = hash_recordings(recordings, raw_dir)
+    hashes_done = _hash_in_background(recordings, raw_dir)
+    channels, opened = check_recordings(recordings, config)
+    hashes = hashes_done()
+    source_hash = combined_hash(hashes, raw_dir)
     subjects: dict[str, list[Recording]] = {}
     for rec in recordings:
         subjects.setdefault(rec.subject, []).append(rec)
 
     def build(staging: Path, work: Path) -> dict:
-        channels = check_recordings(recordings, config)
         work.mkdir(parents=True, exist_ok=True)
         progress.start("preprocess", len(subjects))
         for subject, recs in subjects.items():
@@ -211,7 +254,7 @@ def run(config: PreprocessConfig, raw_dir: Path, store: Store, progress: Progres
             if part.is_file():
                 progress.note(f"sub-{subject}: resumed from an earlier, interrupted run")
             else:
-                _save_part(part, preprocess_subject(subject, recs, config, channels, hashes, raw_dir))
+                _save_part(part, preprocess_subject(subject, recs, opened, config, channels, hashes, raw_dir))
             progress.advance()
         attrs = {
             "sfreq": config.sfreq,
@@ -225,14 +268,14 @@ def run(config: PreprocessConfig, raw_dir: Path, store: Store, progress: Progres
             "unit": "V",
             "labels": "1 = error, 0 = correct",
             "spec": config.spec.name,
-            "source_sha256": combined_hash(hashes, raw_dir),
+            "source_sha256": source_hash,
         }
         summary = EpochSet.save(staging, attrs, (_load_part(work / f"sub-{s}.h5") for s in subjects))
         summary.update(channels=len(channels), n_times=config.n_times, sfreq=config.sfreq)
         return summary
 
     directory, reused = store.produce(
-        EpochSet.kind, EpochSet.schema_version, config.to_config(), {"raw": combined_hash(hashes, raw_dir)}, build,
+        EpochSet.kind, EpochSet.schema_version, config.to_config(), {"raw": source_hash}, build,
         on_wait=lambda: progress.note("another process is computing this epoch set; waiting for it"),
     )
     return EpochSet.load(directory, reused)

@@ -15,6 +15,7 @@ first ones, and the same seed gives identical bytes.
 from __future__ import annotations
 
 import json
+import os
 from dataclasses import asdict, dataclass
 from datetime import datetime, timedelta, timezone
 from pathlib import Path
@@ -235,32 +236,16 @@ def simulate_subject(truth: SubjectTruth, rng: np.random.Generator, minutes: flo
     return data.astype(np.float32), markers
 
 
-def synthesise_cohort(out_dir: Path, config: SynthConfig, on_subject: Callable[[SubjectTruth], None] | None = None) -> list[SubjectTruth]:
-    """Write ``sub-XX.vhdr/.vmrk/.eeg`` for each subject and ``ground_truth.json`` into ``out_dir``."""
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    truths = []
-    start_date = datetime(2024, 3, 4, 9, 0, tzinfo=timezone.utc) + timedelta(days=int(config.seed) % 1000)
-    for index in range(config.subjects):
-        truth, rng = draw_subject(config.seed, index)
-        data, markers = simulate_subject(truth, rng, config.minutes, config.sfreq)
-        write_brainvision(
-            out_dir / f"sub-{truth.subject}.vhdr",
-            data,
-            config.sfreq,
-            ACTICHAMP_32,
-            markers,
-            positions_m=positions(ACTICHAMP_32),
-            meas_date=start_date + timedelta(days=index),
-            comment=f"rlihf synthetic ErrP cohort, generator v{GENERATOR_VERSION}, seed {config.seed}, subject {truth.subject}",
-        )
-        truths.append(truth)
-        if on_subject is not None:
-            on_subject(truth)
-        del data
+def recording_paths(out_dir: Path, subject: str) -> list[Path]:
+    return [Path(out_dir) / f"sub-{subject}{ext}" for ext in (".vhdr", ".vmrk", ".eeg")]
+
+
+def _write_ground_truth(out_dir: Path, config: SynthConfig, truths: list[SubjectTruth]) -> None:
+    """Record what is finished so far; rewritten (atomically) after every subject."""
     ground_truth = {
         "generator_version": GENERATOR_VERSION,
         "config": asdict(config),
+        "complete": len(truths) == config.subjects,
         "channels": list(ACTICHAMP_32),
         "markers": {
             "trial_start": stimulus_code(TRIAL_START_CODE),
@@ -269,5 +254,59 @@ def synthesise_cohort(out_dir: Path, config: SynthConfig, on_subject: Callable[[
         },
         "subjects": [asdict(t) for t in truths],
     }
-    (out_dir / GROUND_TRUTH_FILE).write_text(json.dumps(ground_truth, indent=2) + "\n")
+    tmp = out_dir / f".{GROUND_TRUTH_FILE}.tmp"
+    tmp.write_text(json.dumps(ground_truth, indent=2) + "\n")
+    os.replace(tmp, out_dir / GROUND_TRUTH_FILE)
+
+
+def finished_subjects(out_dir: Path, config: SynthConfig) -> dict[str, SubjectTruth] | None:
+    """Subjects already written by an earlier run with this config; None if the directory holds another cohort."""
+    truth_path = Path(out_dir) / GROUND_TRUTH_FILE
+    if not truth_path.is_file():
+        return {}
+    recorded = json.loads(truth_path.read_text())
+    if recorded.get("config") != asdict(config) or recorded.get("generator_version") != GENERATOR_VERSION:
+        return None
+    return {
+        s["subject"]: SubjectTruth(**s)
+        for s in recorded["subjects"]
+        if all(p.is_file() for p in recording_paths(out_dir, s["subject"]))
+    }
+
+
+def synthesise_cohort(out_dir: Path, config: SynthConfig, on_subject: Callable[[SubjectTruth], None] | None = None) -> list[SubjectTruth]:
+    """Write ``sub-XX.vhdr/.vmrk/.eeg`` for each subject and ``ground_truth.json`` into ``out_dir``.
+
+    Subjects finished by an interrupted run with the same config are kept, not redone.
+    """
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    done = finished_subjects(out_dir, config)
+    if done is None:
+        raise ValueError(f"{out_dir} holds a cohort with other settings")
+    truths: list[SubjectTruth] = []
+    start_date = datetime(2024, 3, 4, 9, 0, tzinfo=timezone.utc) + timedelta(days=int(config.seed) % 1000)
+    for index in range(config.subjects):
+        label = subject_label(index)
+        if label in done:
+            truths.append(done[label])
+        else:
+            truth, rng = draw_subject(config.seed, index)
+            data, markers = simulate_subject(truth, rng, config.minutes, config.sfreq)
+            write_brainvision(
+                out_dir / f"sub-{truth.subject}.vhdr",
+                data,
+                config.sfreq,
+                ACTICHAMP_32,
+                markers,
+                positions_m=positions(ACTICHAMP_32),
+                meas_date=start_date + timedelta(days=index),
+                comment=f"rlihf synthetic ErrP cohort, generator v{GENERATOR_VERSION}, seed {config.seed}, subject {truth.subject}",
+            )
+            del data
+            truths.append(truth)
+            _write_ground_truth(out_dir, config, truths)
+        if on_subject is not None:
+            on_subject(truths[-1])
+    _write_ground_truth(out_dir, config, truths)
     return truths
