@@ -157,7 +157,10 @@ def list_artefacts(
     manifests = s.manifests(kind)
     for m in manifests:
         table.add_row(m["kind"], m["key"][:12], m["created_at"][:19].replace("T", " "), _summary_text(m["summary"]))
-    Console().print(table) if manifests else err.print(f"store '{store}' holds no artefacts.")
+    if manifests:
+        Console().print(table)
+    else:
+        err.print(f"store '{store}' holds no artefacts.")
 
 
 @app.command()
