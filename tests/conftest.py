@@ -45,3 +45,45 @@ def cli(capsys, monkeypatch):
         return code, out, err
 
     return run
+
+
+def store_epochset(store, cohort: dict, sfreq: float, ch_names: list[str], tag: str = "test"):
+    """Put hand-made epochs ``{subject: (X volts, y)}`` into ``store`` as an EpochSet artefact."""
+    import numpy as np
+
+    from rlihf_cli.artefacts import EpochSet, SubjectEpochs
+
+    n_times = next(iter(cohort.values()))[0].shape[-1]
+    attrs = {"sfreq": sfreq, "ch_names": ch_names, "n_times": n_times, "tmin": 0.0, "tmax": n_times / sfreq, "unit": "V"}
+    parts = [
+        SubjectEpochs(subject=s, X=X.astype(np.float32), y=y.astype(np.int8), onset=np.arange(len(y)), run=np.zeros(len(y), np.int16))
+        for s, (X, y) in cohort.items()
+    ]
+    directory, _ = store.produce(
+        EpochSet.kind, EpochSet.schema_version, {"hand_made": tag}, {}, lambda staging, work: EpochSet.save(staging, attrs, parts)
+    )
+    return EpochSet.load(directory)
+
+
+def strong_errp_cohort(n_subjects: int = 3, n_epochs: int = 120, seed: int = 0, shuffle_labels: bool = False) -> dict:
+    """Small epochs (8 channels x 1 s at 64 Hz) with a clear fronto-central ErrP on errors."""
+    import numpy as np
+
+    from rlihf_cli.eeg.synth import errp_waveform
+
+    rng = np.random.default_rng(seed)
+    t = np.arange(64) / 64.0
+    topography = np.array([0.6, 0.9, 1.0, 0.9, 0.8, 0.4, 0.2, 0.1])[:, None]
+    cohort = {}
+    for k in range(n_subjects):
+        y = (rng.random(n_epochs) < 0.3).astype(int)
+        y[:2] = [0, 1]
+        X = rng.normal(0.0, 4.0, (n_epochs, 8, 64))
+        for i in np.flatnonzero(y):
+            X[i] += topography * errp_waveform(t, 8.0, rng.normal(0.0, 0.02))
+        labels = rng.permutation(y) if shuffle_labels else y
+        cohort[f"{k + 1:02d}"] = (X * 1e-6, labels)
+    return cohort
+
+
+FRONTAL_8 = ["Fz", "FC1", "FCz", "FC2", "Cz", "CP1", "Pz", "Oz"]

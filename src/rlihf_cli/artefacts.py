@@ -109,6 +109,15 @@ class SubjectEpochs:
         )
 
 
+def match_subject(want: str, available: list[str], what: str = "subject") -> str:
+    """Resolve a subject id as a user types it: '5' finds '05' (numeric ids compare as numbers)."""
+    want = str(want).strip()
+    for s in available:
+        if s == want or (s.isdigit() and want.isdigit() and int(s) == int(want)):
+            return s
+    raise BadInput(f"{what}: there is no subject '{want}'; the subjects are {', '.join(available)}.")
+
+
 def _h5_value(value: Any) -> Any:
     """HDF5 attributes as plain Python: strings, numbers and lists of them."""
     if isinstance(value, bytes):
@@ -157,8 +166,71 @@ class EpochSet(Artefact):
             return [str(h5[g].attrs["subject"]) for g in h5]
 
     def subject(self, subject: str) -> SubjectEpochs:
+        subject = match_subject(subject, self.subjects, f"epoch set {self.key[:12]}")
         with h5py.File(self.path, "r") as h5:
-            name = f"sub-{subject}"
-            if name not in h5:
-                raise BadInput(f"epoch set {self.key[:12]} has no subject '{subject}'; it has {', '.join(self.subjects)}.")
-            return SubjectEpochs.read(h5[name])
+            return SubjectEpochs.read(h5[f"sub-{subject}"])
+
+
+class Decoder(Artefact):
+    """Leave-one-subject-out EEGNet error decoders (one per held-out subject) and their metrics."""
+
+    kind = "decoder"
+    schema_version = 1
+    made_by = "pretrain-decoder"
+    METRICS = "metrics.csv"  # one row per fold and model (eegnet, lda)
+    HISTORY = "history.csv"  # one row per fold and training epoch
+    MODEL = "model.json"  # architecture, input scale, channels, sampling rate
+    _INTEGER_COLUMNS = ("n_train", "n_val", "n_test", "tn", "fp", "fn", "tp", "epochs_trained", "best_epoch")
+
+    @staticmethod
+    def summarise(metrics: list[dict[str, Any]]) -> dict[str, Any]:
+        """Mean and range of held-out accuracy per model, for the manifest."""
+        summary: dict[str, Any] = {"folds": len({r["subject"] for r in metrics})}
+        for model in sorted({r["model"] for r in metrics}):
+            acc = [float(r["accuracy"]) for r in metrics if r["model"] == model]
+            bacc = [float(r["balanced_accuracy"]) for r in metrics if r["model"] == model]
+            summary[f"{model}_accuracy_mean"] = round(float(np.mean(acc)), 4)
+            summary[f"{model}_accuracy_range"] = [round(min(acc), 4), round(max(acc), 4)]
+            summary[f"{model}_balanced_accuracy_mean"] = round(float(np.mean(bacc)), 4)
+        return summary
+
+    def metrics(self) -> list[dict[str, Any]]:
+        import csv
+
+        with open(self.directory / self.METRICS, newline="") as fh:
+            rows = list(csv.DictReader(fh))
+        for row in rows:
+            for name, value in row.items():
+                if name not in ("subject", "model"):
+                    row[name] = int(value) if name in self._INTEGER_COLUMNS else float(value)
+        return rows
+
+    @property
+    def model_info(self) -> dict[str, Any]:
+        return json.loads((self.directory / self.MODEL).read_text())
+
+    @property
+    def folds(self) -> list[str]:
+        return sorted(p.stem.removeprefix("sub-") for p in (self.directory / "folds").glob("sub-*.pt"))
+
+    def check_compatible(self, epochs: "EpochSet") -> None:
+        """Refuse an epoch set whose channels or epoch length differ from what the decoder was trained on."""
+        info, attrs = self.model_info, epochs.attrs
+        if list(attrs["ch_names"]) != info["ch_names"] or int(attrs["n_times"]) != info["shape"]["n_times"]:
+            raise BadInput(
+                f"epoch set {epochs.key[:12]} has {len(attrs['ch_names'])} channels x {attrs['n_times']} samples, but decoder "
+                f"{self.key[:12]} expects {len(info['ch_names'])} channels ({', '.join(info['ch_names'][:3])}, ...) x {info['shape']['n_times']} samples."
+            )
+
+    def fold(self, subject: str):
+        """The decoder for ``subject``: the fold in which that subject was held out."""
+        import torch
+
+        from rlihf_cli.eeg.decoder import FoldDecoder
+        from rlihf_cli.eeg.eegnet import EEGNet, EEGNetShape
+
+        subject = match_subject(subject, self.folds, f"decoder {self.key[:12]}")
+        info = self.model_info
+        model = EEGNet(EEGNetShape(**info["shape"]))
+        model.load_state_dict(torch.load(self.directory / "folds" / f"sub-{subject}.pt", weights_only=True))
+        return FoldDecoder(subject, model, info["scale"], info["ch_names"])

@@ -139,6 +139,54 @@ def preprocess(
     _emit_key(epochs.key)
 
 
+@app.command("pretrain-decoder")
+def pretrain_decoder(
+    epochs: Annotated[Optional[str], typer.Option("--epochs", help="EpochSet key or prefix; default: the newest epoch set.")] = None,
+    subjects: Annotated[Optional[str], typer.Option(help="Held-out subjects to run folds for, comma-separated (e.g. 1,2,3); default: all.")] = None,
+    f1: Annotated[int, typer.Option("--f1", help="EEGNet temporal filters (F1).")] = 8,
+    d: Annotated[int, typer.Option("--d", help="EEGNet spatial filters per temporal filter (D).")] = 2,
+    f2: Annotated[int, typer.Option("--f2", help="EEGNet separable-convolution filters (F2).")] = 16,
+    kernel_length: Annotated[Optional[int], typer.Option(help="Temporal kernel, in samples; default: half the sampling rate.")] = None,
+    dropout: Annotated[float, typer.Option(help="Dropout rate.")] = 0.25,
+    max_epochs: Annotated[int, typer.Option(help="Training epochs per fold, at most.")] = 30,
+    patience: Annotated[int, typer.Option(help="Early stopping: epochs without a lower validation loss.")] = 5,
+    batch_size: Annotated[int, typer.Option(help="Mini-batch size, in epochs of EEG.")] = 64,
+    lr: Annotated[float, typer.Option(help="Adam learning rate.")] = 1e-3,
+    val_fraction: Annotated[float, typer.Option(help="Share of the training subjects' epochs used for early stopping.")] = 0.15,
+    seed: Annotated[int, typer.Option(help="Seed of weights, batches and the validation split.")] = 0,
+    threads: Annotated[int, typer.Option(help="torch threads in all (split between parallel folds).")] = 2,
+    folds_parallel: Annotated[int, typer.Option(help="Folds trained at once, in separate processes.")] = 1,
+    store: StoreOption = DEFAULT_ROOT,
+    quiet: QuietOption = False,
+) -> None:
+    """Train EEGNet error decoders leave-one-subject-out (with an LDA baseline) -> Decoder artefact."""
+    from rlihf_cli.artefacts import EpochSet
+    from rlihf_cli.eeg import decoder as stage
+
+    s = Store(store)
+    epoch_set = EpochSet.resolve(s, epochs)
+    if not epochs and not quiet:
+        err.print(f"using epoch set {epoch_set.key[:12]} (the newest; pass --epochs KEY for another)")
+    config = stage.DecoderConfig(
+        F1=f1, D=d, F2=f2, kernel_length=kernel_length, dropout=dropout, max_epochs=max_epochs, patience=patience,
+        batch_size=batch_size, lr=lr, val_fraction=val_fraction, seed=seed,
+        subjects=tuple(x.strip() for x in subjects.split(",") if x.strip()) if subjects else None,
+    )
+    with _progress(quiet, "epochs") as progress:
+        decoder = stage.run(config, epoch_set, s, threads=threads, folds_parallel=folds_parallel, progress=progress)
+    if not quiet:
+        rows = decoder.metrics()
+        table = Table(title=f"decoder {decoder.key[:12]}" + (" (reused)" if decoder.reused else "") + ": held-out subject accuracy")
+        for column in ("subject", "pretrain acc", "held-out acc", "balanced acc", "AUC", "LDA bal. acc", "epochs"):
+            table.add_column(column, justify="right")
+        for row in (r for r in rows if r["model"] == "eegnet"):
+            lda = next(r for r in rows if r["model"] == "lda" and r["subject"] == row["subject"])
+            table.add_row(row["subject"], f"{row['pretrain_accuracy']:.3f}", f"{row['accuracy']:.3f}", f"{row['balanced_accuracy']:.3f}",
+                          f"{row['auc']:.3f}", f"{lda['balanced_accuracy']:.3f}", str(row["epochs_trained"]))
+        err.print(table)
+    _emit_key(decoder.key)
+
+
 # -- the artefact store -----------------------------------------------------------------------
 
 

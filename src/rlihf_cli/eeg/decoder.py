@@ -1,0 +1,328 @@
+"""The pretrain-decoder stage: EEGNet error decoders, leave-one-subject-out, beside an LDA baseline.
+
+For each held-out subject, EEGNet is trained on every other subject (a stratified
+validation split of those epochs drives early stopping) and tested on the held-out one.
+That fold's network is the subject's decoder everywhere later: it has never seen this
+person, as a decoder pretrained on a pool would not have online. Shrinkage LDA on the
+same folds is the classic baseline. Finished folds are kept in the work directory, so an
+interrupted run resumes; ``folds_parallel`` trains folds in separate processes.
+"""
+
+from __future__ import annotations
+
+import copy
+import csv
+import json
+import multiprocessing
+import os
+import shutil
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+import torch
+from torch import nn
+
+from rlihf_cli.artefacts import Decoder, EpochSet, match_subject
+from rlihf_cli.eeg.eegnet import EEGNet, EEGNetShape
+from rlihf_cli.eeg.lda import fit_lda, lda_channels, window_means
+from rlihf_cli.eeg.metrics import classification_metrics
+from rlihf_cli.errors import BadInput
+from rlihf_cli.progress import Progress, Silent
+from rlihf_cli.store import Store
+
+
+@dataclass(frozen=True)
+class DecoderConfig:
+    """Options of ``rlihf pretrain-decoder`` that shape the result (all in the artefact key)."""
+
+    F1: int = 8  # EEGNet temporal filters
+    D: int = 2  # spatial filters per temporal filter
+    F2: int = 16  # separable-convolution filters
+    kernel_length: int | None = None  # temporal kernel in samples; None: half the sampling rate
+    separable_length: int = 16  # separable-convolution kernel, samples
+    dropout: float = 0.25  # dropout rate (0.25: the paper's cross-subject setting)
+    max_epochs: int = 30  # training epochs at most
+    patience: int = 5  # stop after this many epochs without a lower validation loss
+    batch_size: int = 64
+    lr: float = 1e-3  # Adam learning rate
+    val_fraction: float = 0.15  # share of the training subjects' epochs held out for early stopping
+    seed: int = 0
+    scale: float = 1e6  # volts -> microvolts before the network
+    subjects: tuple[str, ...] | None = None  # folds to run (held-out subjects); None: every subject
+    lda_tmin: float = 0.1  # LDA feature window start after onset, s
+    lda_tmax: float = 0.8  # LDA feature window end, s
+    lda_window: float = 0.05  # width of each windowed mean, s
+
+    def check(self) -> None:
+        for name in ("F1", "D", "F2", "separable_length", "max_epochs", "batch_size"):
+            if getattr(self, name) < 1:
+                raise BadInput(f"--{name.lower().replace('_', '-')} {getattr(self, name)} must be at least 1.")
+        if self.kernel_length is not None and self.kernel_length < 1:
+            raise BadInput(f"--kernel-length {self.kernel_length} must be at least 1 sample.")
+        if not 0 <= self.dropout < 1:
+            raise BadInput(f"--dropout {self.dropout} must be in [0, 1).")
+        if not 0 < self.val_fraction < 0.5:
+            raise BadInput(f"--val-fraction {self.val_fraction} must be in (0, 0.5).")
+        if self.lr <= 0:
+            raise BadInput(f"--lr {self.lr} must be positive.")
+        if self.patience < 1:
+            raise BadInput(f"--patience {self.patience} must be at least 1 epoch.")
+
+    def shape(self, n_channels: int, n_times: int, sfreq: float) -> EEGNetShape:
+        return EEGNetShape(
+            n_channels=n_channels,
+            n_times=n_times,
+            F1=self.F1,
+            D=self.D,
+            F2=self.F2,
+            kernel_length=self.kernel_length or int(round(sfreq / 2)),
+            separable_length=self.separable_length,
+            dropout=self.dropout,
+        )
+
+
+@dataclass
+class Cohort:
+    """All epochs of an EpochSet in memory, with each epoch's subject."""
+
+    X: np.ndarray  # float32 [n, channels, times], volts
+    y: np.ndarray  # int64 [n]
+    subject: np.ndarray  # str [n]
+    subjects: list[str]
+    ch_names: list[str]
+    sfreq: float
+
+
+def load_cohort(epochs: EpochSet) -> Cohort:
+    parts = [epochs.subject(s) for s in epochs.subjects]
+    attrs = epochs.attrs
+    return Cohort(
+        X=np.concatenate([p.X for p in parts]),
+        y=np.concatenate([p.y for p in parts]).astype(np.int64),
+        subject=np.concatenate([np.full(len(p.y), p.subject) for p in parts]),
+        subjects=[p.subject for p in parts],
+        ch_names=list(attrs["ch_names"]),
+        sfreq=float(attrs["sfreq"]),
+    )
+
+
+def fold_indices(cohort_subjects: np.ndarray, y: np.ndarray, held_out: str, val_fraction: float, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(train, validation, test) epoch indices of one fold; validation is stratified by class."""
+    test = np.flatnonzero(cohort_subjects == held_out)
+    pool = np.flatnonzero(cohort_subjects != held_out)
+    rng = np.random.default_rng([seed, *held_out.encode()])
+    val = []
+    for label in (0, 1):
+        members = pool[y[pool] == label]
+        n_val = max(1, int(round(val_fraction * members.size)))
+        val.append(rng.choice(members, size=n_val, replace=False))
+    val_idx = np.sort(np.concatenate(val))
+    train_idx = np.setdiff1d(pool, val_idx)
+    return train_idx, val_idx, test
+
+
+def class_weights(y: np.ndarray) -> torch.Tensor:
+    """Inverse class frequency, normalised so that a balanced set has weights 1."""
+    counts = np.bincount(y, minlength=2).astype(np.float64)
+    return torch.tensor(y.size / (2.0 * counts), dtype=torch.float32)
+
+
+@torch.no_grad()
+def logits(model: EEGNet, X: np.ndarray, scale: float, batch_size: int = 256) -> torch.Tensor:
+    """Class logits for epochs ``X`` (volts), in eval mode, in batches."""
+    model.eval()
+    out = [
+        model(torch.from_numpy(np.ascontiguousarray(X[start : start + batch_size], dtype=np.float32) * np.float32(scale)))
+        for start in range(0, len(X), batch_size)
+    ]
+    return torch.cat(out) if out else torch.zeros((0, model.shape.n_classes))
+
+
+def predict_proba(model: EEGNet, X: np.ndarray, scale: float) -> np.ndarray:
+    """p(error) for epochs ``X`` (volts)."""
+    return torch.softmax(logits(model, X, scale), dim=1)[:, 1].numpy()
+
+
+class FoldDecoder:
+    """One fold's EEGNet, ready for online use: ``predict_proba(epochs) -> p_error``."""
+
+    def __init__(self, subject: str, model: EEGNet, scale: float, ch_names: list[str]):
+        self.subject = subject
+        self.model = model.eval()
+        self.scale = scale
+        self.ch_names = ch_names
+
+    def predict_proba(self, X: np.ndarray) -> np.ndarray:
+        """p(error) for ``[batch, channels, times]`` (or one ``[channels, times]``) epochs in volts."""
+        X = np.asarray(X)
+        if X.ndim == 2:
+            X = X[None]
+        expected = (len(self.ch_names), self.model.shape.n_times)
+        if X.ndim != 3 or X.shape[1:] != expected:
+            raise BadInput(f"the decoder for subject {self.subject} expects epochs of {expected[0]} channels x {expected[1]} samples, got shape {X.shape}.")
+        return predict_proba(self.model, X, self.scale)
+
+
+def train_eegnet(
+    X_train: np.ndarray, y_train: np.ndarray, X_val: np.ndarray, y_val: np.ndarray,
+    shape: EEGNetShape, config: DecoderConfig, seed: int, on_epoch: Callable[[], None] | None = None,
+) -> tuple[EEGNet, list[dict[str, float]], int]:
+    """Adam on class-weighted cross-entropy with early stopping on validation loss.
+
+    Returns the network with its best weights, the per-epoch history and the best epoch.
+    """
+    torch.manual_seed(seed)
+    generator = torch.Generator().manual_seed(seed)
+    model = EEGNet(shape)
+    weights = class_weights(y_train)
+    loss_fn = nn.CrossEntropyLoss(weight=weights)
+    optimiser = torch.optim.Adam(model.parameters(), lr=config.lr)
+    X_t = torch.from_numpy(np.ascontiguousarray(X_train, dtype=np.float32) * np.float32(config.scale))
+    y_t = torch.from_numpy(y_train)
+    best = (float("inf"), 0, copy.deepcopy(model.state_dict()))
+    history = []
+    for epoch in range(1, config.max_epochs + 1):
+        model.train()
+        order = torch.randperm(len(y_t), generator=generator)
+        total, seen = 0.0, 0
+        for start in range(0, len(order), config.batch_size):
+            idx = order[start : start + config.batch_size]
+            if len(idx) < 2:  # batch norm needs two samples
+                continue
+            optimiser.zero_grad()
+            loss = loss_fn(model(X_t[idx]), y_t[idx])
+            loss.backward()
+            optimiser.step()
+            model.apply_max_norm()
+            total += loss.item() * len(idx)
+            seen += len(idx)
+        val_logits = logits(model, X_val, config.scale)
+        val_loss = float(loss_fn(val_logits, torch.from_numpy(y_val)))
+        val_acc = classification_metrics(torch.softmax(val_logits, 1)[:, 1].numpy(), y_val)["accuracy"]
+        history.append({"epoch": epoch, "train_loss": total / max(seen, 1), "val_loss": val_loss, "val_accuracy": val_acc})
+        if on_epoch is not None:
+            on_epoch()
+        if val_loss < best[0]:
+            best = (val_loss, epoch, copy.deepcopy(model.state_dict()))
+        elif epoch - best[1] >= config.patience:
+            break
+    model.load_state_dict(best[2])
+    model.eval()
+    return model, history, best[1]
+
+
+@dataclass(frozen=True)
+class FoldJob:
+    """Everything one fold needs, picklable for a worker process."""
+
+    held_out: str
+    epochs_dir: str
+    config: DecoderConfig
+    work_dir: str
+    threads: int
+
+
+def _fold_files(work_dir: Path, subject: str) -> tuple[Path, Path]:
+    return work_dir / f"sub-{subject}.pt", work_dir / f"sub-{subject}.json"
+
+
+def train_fold(job: FoldJob, cohort: Cohort | None = None, on_epoch: Callable[[], None] | None = None) -> dict[str, Any]:
+    """Train and test EEGNet and LDA for one held-out subject; results go to the work directory."""
+    torch.set_num_threads(job.threads)
+    if cohort is None:
+        cohort = load_cohort(EpochSet.load(Path(job.epochs_dir)))
+    config = job.config
+    train, val, test = fold_indices(cohort.subject, cohort.y, job.held_out, config.val_fraction, config.seed)
+    shape = config.shape(cohort.X.shape[1], cohort.X.shape[2], cohort.sfreq)
+    fold_seed = config.seed * 1000 + cohort.subjects.index(job.held_out)
+    model, history, best_epoch = train_eegnet(cohort.X[train], cohort.y[train], cohort.X[val], cohort.y[val], shape, config, fold_seed, on_epoch)
+    p_val = predict_proba(model, cohort.X[val], config.scale)
+    p_test = predict_proba(model, cohort.X[test], config.scale)
+
+    channels = lda_channels(cohort.ch_names)
+    feats = lambda idx: window_means(cohort.X[idx] * config.scale, cohort.sfreq, config.lda_tmin, config.lda_tmax, config.lda_window, channels)  # noqa: E731
+    lda = fit_lda(feats(train), cohort.y[train])
+    lda_val = lda.predict_proba(feats(val))[:, 1]
+    lda_test = lda.predict_proba(feats(test))[:, 1]
+
+    counts = {"n_train": int(train.size), "n_val": int(val.size), "n_test": int(test.size)}
+    rows = [
+        {"subject": job.held_out, "model": "eegnet", **counts, "pretrain_accuracy": classification_metrics(p_val, cohort.y[val])["accuracy"],
+         **classification_metrics(p_test, cohort.y[test]), "epochs_trained": len(history), "best_epoch": best_epoch},
+        {"subject": job.held_out, "model": "lda", **counts, "pretrain_accuracy": classification_metrics(lda_val, cohort.y[val])["accuracy"],
+         **classification_metrics(lda_test, cohort.y[test]), "epochs_trained": 0, "best_epoch": 0},
+    ]
+    weights_path, result_path = _fold_files(Path(job.work_dir), job.held_out)
+    torch.save(model.state_dict(), weights_path.with_suffix(".pt.tmp"))
+    os.replace(weights_path.with_suffix(".pt.tmp"), weights_path)
+    result = {"metrics": rows, "history": [{"subject": job.held_out, **h} for h in history], "indices": {"train": train.tolist(), "val": val.tolist(), "test": test.tolist()}}
+    result_path.with_suffix(".json.tmp").write_text(json.dumps(result))
+    os.replace(result_path.with_suffix(".json.tmp"), result_path)  # the fold counts as done once this exists
+    return result
+
+
+def _check_cohort(epochs: EpochSet, cohort: Cohort) -> None:
+    if len(cohort.subjects) < 2:
+        raise BadInput(f"epoch set {epochs.key[:12]} has only subject {', '.join(cohort.subjects)}; leave-one-subject-out needs at least two.")
+    for s in cohort.subjects:
+        labels = cohort.y[cohort.subject == s]
+        if labels.min() == labels.max():
+            absent = "error" if labels.max() == 0 else "correct"
+            raise BadInput(f"epoch set {epochs.key[:12]}: subject {s} has no {absent} epochs, so its fold cannot be scored.")
+
+
+def write_csv(path: Path, rows: list[dict[str, Any]]) -> None:
+    with open(path, "w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+
+
+def run(config: DecoderConfig, epochs: EpochSet, store: Store, threads: int = 2, folds_parallel: int = 1, progress: Progress | None = None) -> Decoder:
+    """Train every fold (or reuse the stored decoder) and store a Decoder artefact."""
+    progress = progress or Silent()
+    config.check()
+    if threads < 1 or folds_parallel < 1:
+        raise BadInput(f"--threads {threads} and --folds-parallel {folds_parallel} must be at least 1.")
+    cohort = load_cohort(epochs)
+    _check_cohort(epochs, cohort)
+    folds = [match_subject(s, cohort.subjects, "--subjects") for s in config.subjects] if config.subjects else cohort.subjects
+    config = DecoderConfig(**{**asdict(config), "subjects": tuple(folds) if config.subjects else None})
+    shape = config.shape(cohort.X.shape[1], cohort.X.shape[2], cohort.sfreq)
+
+    def build(staging: Path, work: Path) -> dict:
+        work.mkdir(parents=True, exist_ok=True)
+        todo = [s for s in folds if not _fold_files(work, s)[1].is_file()]
+        if len(todo) < len(folds):
+            progress.note(f"{len(folds) - len(todo)} fold(s) kept from an earlier, interrupted run")
+        jobs = [FoldJob(s, str(epochs.directory), config, str(work), max(1, threads // folds_parallel)) for s in todo]
+        if folds_parallel == 1:
+            progress.start("LOSO folds (epochs)", len(jobs) * config.max_epochs)
+            for job in jobs:
+                result = train_fold(job, cohort, on_epoch=progress.advance)
+                progress.advance(config.max_epochs - len(result["history"]))  # early stopping skipped these
+        else:
+            progress.start("LOSO folds", len(jobs))
+            context = multiprocessing.get_context("spawn")  # torch and fork do not mix
+            with ProcessPoolExecutor(max_workers=folds_parallel, mp_context=context) as pool:
+                for _ in pool.map(train_fold, jobs):
+                    progress.advance()
+        results = [json.loads(_fold_files(work, s)[1].read_text()) for s in folds]
+        (staging / "folds").mkdir()
+        for s in folds:
+            shutil.copyfile(_fold_files(work, s)[0], staging / "folds" / f"sub-{s}.pt")
+        metrics = [row for r in results for row in r["metrics"]]
+        write_csv(staging / Decoder.METRICS, metrics)
+        write_csv(staging / Decoder.HISTORY, [h for r in results for h in r["history"]])
+        (staging / Decoder.MODEL).write_text(json.dumps({"shape": asdict(shape), "scale": config.scale, "ch_names": cohort.ch_names, "sfreq": cohort.sfreq}, indent=2) + "\n")
+        return Decoder.summarise(metrics) | {"threads": threads, "folds_parallel": folds_parallel}
+
+    directory, reused = store.produce(
+        Decoder.kind, Decoder.schema_version, asdict(config) | {"architecture": "EEGNet (Lawhern et al. 2018)"},
+        {"epochs": epochs.key}, build,
+        on_wait=lambda: progress.note("another process is training this decoder; waiting for it"),
+    )
+    return Decoder.load(directory, reused)
