@@ -7,6 +7,8 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.rlihf-installed
 DATA ?= data
 STORE ?= artifacts
+# The demo's small budget (the thesis protocol uses the defaults: up to 30 epochs per fold).
+DEMO_DECODER_EPOCHS ?= 3
 export RLIHF_STORE := $(STORE)
 
 .PHONY: install test demo bench clean
@@ -26,10 +28,12 @@ test: $(STAMP)
 demo: $(STAMP)
 	$(BIN)/rlihf synth-eeg $(DATA)/synthetic
 	$(BIN)/rlihf preprocess $(DATA)/synthetic
+	$(BIN)/rlihf pretrain-decoder --max-epochs $(DEMO_DECODER_EPOCHS) --folds-parallel 2
 	$(BIN)/rlihf ls
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_preprocess.py
+	$(BIN)/python benchmarks/bench_decoder.py
 
 clean:
 	rm -rf $(VENV) .pytest_cache build src/*.egg-info

@@ -101,6 +101,10 @@ def test_artefact_predictions_reproduce_its_metrics(tmp_path):
         assert row["accuracy"] == pytest.approx(np.mean((p >= 0.5) == (held_out.y == 1)))
         assert row["n_test"] == len(held_out.y) and row["tp"] + row["fn"] == held_out.n_error
         assert decoder.fold(subject).predict_proba(held_out.X[0]).shape == (1,)
+        split = decoder.split(subject)  # the stored split: the held-out subject only in test
+        owner = load_cohort(epochs).subject
+        assert set(owner[split["test"]]) == {subject} and subject not in set(owner[split["train"]]) | set(owner[split["val"]])
+        assert len(split["train"]) == row["n_train"] and len(split["val"]) == row["n_val"]
     eegnet_acc = [r["accuracy"] for r in rows if r["model"] == "eegnet"]
     assert decoder.summary["eegnet_accuracy_mean"] == pytest.approx(np.mean(eegnet_acc), abs=1e-4)
     assert decoder.summary["folds"] == 3

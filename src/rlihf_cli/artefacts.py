@@ -180,6 +180,7 @@ class Decoder(Artefact):
     METRICS = "metrics.csv"  # one row per fold and model (eegnet, lda)
     HISTORY = "history.csv"  # one row per fold and training epoch
     MODEL = "model.json"  # architecture, input scale, channels, sampling rate
+    SPLITS = "splits.npz"  # per fold: indices (into the epoch set's concatenated subjects) of train, val, test
     _INTEGER_COLUMNS = ("n_train", "n_val", "n_test", "tn", "fp", "fn", "tp", "epochs_trained", "best_epoch")
 
     @staticmethod
@@ -204,6 +205,12 @@ class Decoder(Artefact):
                 if name not in ("subject", "model"):
                     row[name] = int(value) if name in self._INTEGER_COLUMNS else float(value)
         return rows
+
+    def split(self, subject: str) -> dict[str, np.ndarray]:
+        """The fold's train / val / test epoch indices, in the epoch set's subject order."""
+        subject = match_subject(subject, self.folds, f"decoder {self.key[:12]}")
+        with np.load(self.directory / self.SPLITS) as npz:
+            return {part: npz[f"sub-{subject}_{part}"] for part in ("train", "val", "test")}
 
     @property
     def model_info(self) -> dict[str, Any]:

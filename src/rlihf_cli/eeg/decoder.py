@@ -248,13 +248,14 @@ def train_fold(job: FoldJob, cohort: Cohort | None = None, on_epoch: Callable[[]
     lda_val = lda.predict_proba(feats(val))[:, 1]
     lda_test = lda.predict_proba(feats(test))[:, 1]
 
-    counts = {"n_train": int(train.size), "n_val": int(val.size), "n_test": int(test.size)}
-    rows = [
-        {"subject": job.held_out, "model": "eegnet", **counts, "pretrain_accuracy": classification_metrics(p_val, cohort.y[val])["accuracy"],
-         **classification_metrics(p_test, cohort.y[test]), "epochs_trained": len(history), "best_epoch": best_epoch},
-        {"subject": job.held_out, "model": "lda", **counts, "pretrain_accuracy": classification_metrics(lda_val, cohort.y[val])["accuracy"],
-         **classification_metrics(lda_test, cohort.y[test]), "epochs_trained": 0, "best_epoch": 0},
-    ]
+    def row(model: str, p_val: np.ndarray, p_test: np.ndarray, epochs_trained: int, best: int) -> dict[str, Any]:
+        return {
+            "subject": job.held_out, "model": model, "n_train": int(train.size), "n_val": int(val.size), "n_test": int(test.size),
+            "pretrain_accuracy": classification_metrics(p_val, cohort.y[val])["accuracy"],
+            **classification_metrics(p_test, cohort.y[test]), "epochs_trained": epochs_trained, "best_epoch": best,
+        }
+
+    rows = [row("eegnet", p_val, p_test, len(history), best_epoch), row("lda", lda_val, lda_test, 0, 0)]
     weights_path, result_path = _fold_files(Path(job.work_dir), job.held_out)
     torch.save(model.state_dict(), weights_path.with_suffix(".pt.tmp"))
     os.replace(weights_path.with_suffix(".pt.tmp"), weights_path)
@@ -314,6 +315,10 @@ def run(config: DecoderConfig, epochs: EpochSet, store: Store, threads: int = 2,
         (staging / "folds").mkdir()
         for s in folds:
             shutil.copyfile(_fold_files(work, s)[0], staging / "folds" / f"sub-{s}.pt")
+        np.savez_compressed(
+            staging / Decoder.SPLITS,
+            **{f"sub-{s}_{part}": np.asarray(r["indices"][part], dtype=np.int32) for s, r in zip(folds, results) for part in ("train", "val", "test")},
+        )
         metrics = [row for r in results for row in r["metrics"]]
         write_csv(staging / Decoder.METRICS, metrics)
         write_csv(staging / Decoder.HISTORY, [h for r in results for h in r["history"]])
