@@ -28,7 +28,7 @@ test: $(STAMP)
 demo: $(STAMP)
 	$(BIN)/rlihf synth-eeg $(DATA)/synthetic
 	$(BIN)/rlihf preprocess $(DATA)/synthetic
-	$(BIN)/rlihf pretrain-decoder --max-epochs $(DEMO_DECODER_EPOCHS) --folds-parallel 2
+	$(BIN)/rlihf pretrain-decoder --max-epochs $(DEMO_DECODER_EPOCHS)
 	$(BIN)/rlihf ls
 
 bench: $(STAMP)

@@ -81,8 +81,13 @@ def main() -> None:
     y = cohort.y[:2000]
 
     result: dict = {"threads": args.threads, "torch_default_threads": DEFAULT_THREADS}
-    result["train_samples_per_s"] = train_throughput(X, y, config, args.threads)
-    result["train_samples_per_s_torch_default"] = train_throughput(X, y, config, None)
+    reference, ours = [], []
+    for _ in range(3):  # interleaved, medians: the machine is shared and noisy
+        reference.append(train_throughput(X, y, config, None))
+        ours.append(train_throughput(X, y, config, args.threads))
+    result["train_samples_per_s_torch_default"] = float(np.median(reference))
+    result["train_samples_per_s"] = float(np.median(ours))
+    result["train_samples_per_s_1_thread"] = train_throughput(X, y, config, 1)  # what each of two parallel folds gets
     result["train_ratio"] = result["train_samples_per_s"] / result["train_samples_per_s_torch_default"]
 
     torch.set_num_threads(args.threads)
@@ -106,7 +111,8 @@ def main() -> None:
     out.write_text(json.dumps(result, indent=2) + "\n")
     print(
         f"decoder: training {result['train_samples_per_s']:.0f} samples/s with {args.threads} threads vs "
-        f"{result['train_samples_per_s_torch_default']:.0f} with torch defaults ({DEFAULT_THREADS} threads), ratio {result['train_ratio']:.2f}; "
+        f"{result['train_samples_per_s_torch_default']:.0f} with torch defaults ({DEFAULT_THREADS} threads), ratio {result['train_ratio']:.2f}, "
+        f"{result['train_samples_per_s_1_thread']:.0f} with 1 thread; "
         f"single-epoch inference {result['inference_ms_median']:.2f} ms median, {result['inference_ms_p95']:.2f} ms p95 "
         f"(reference forward {result['inference_ms_median_reference']:.2f} / {result['inference_ms_p95_reference']:.2f} ms)"
         + (f"; LOSO 12 folds {result['loso_12_folds_s'] / 60:.1f} min" if "loso_12_folds_s" in result else "")

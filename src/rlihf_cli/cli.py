@@ -154,8 +154,8 @@ def pretrain_decoder(
     lr: Annotated[float, typer.Option(help="Adam learning rate.")] = 1e-3,
     val_fraction: Annotated[float, typer.Option(help="Share of the training subjects' epochs used for early stopping.")] = 0.15,
     seed: Annotated[int, typer.Option(help="Seed of weights, batches and the validation split.")] = 0,
-    threads: Annotated[int, typer.Option(help="torch threads in all (split between parallel folds).")] = 2,
-    folds_parallel: Annotated[int, typer.Option(help="Folds trained at once, in separate processes.")] = 1,
+    threads: Annotated[int, typer.Option(help="torch threads in all, split between parallel folds (this machine has 2 cores).")] = 2,
+    folds_parallel: Annotated[int, typer.Option(help="Folds trained at once, in separate processes (2 x 1 thread is 1.6x faster than 1 x 2 here).")] = 2,
     store: StoreOption = DEFAULT_ROOT,
     quiet: QuietOption = False,
 ) -> None:

@@ -8,7 +8,7 @@ from typing import Protocol
 class Progress(Protocol):
     """What a stage calls to report long work; the CLI shows it as a rich progress bar."""
 
-    def start(self, description: str, total: float) -> None: ...
+    def start(self, description: str, total: float, unit: str | None = None) -> None: ...
 
     def advance(self, amount: float = 1.0) -> None: ...
 
@@ -18,7 +18,7 @@ class Progress(Protocol):
 class Silent:
     """Progress that shows nothing (library use, tests, ``--quiet``)."""
 
-    def start(self, description: str, total: float) -> None:
+    def start(self, description: str, total: float, unit: str | None = None) -> None:
         pass
 
     def advance(self, amount: float = 1.0) -> None:
@@ -56,7 +56,8 @@ class RichProgress:
     def __exit__(self, *exc) -> None:
         self._bar.stop()
 
-    def start(self, description: str, total: float) -> None:
+    def start(self, description: str, total: float, unit: str | None = None) -> None:
+        self.unit = unit or self.unit
         self._task = self._bar.add_task(description, total=total, rate="")
 
     def advance(self, amount: float = 1.0) -> None:

@@ -301,12 +301,12 @@ def run(config: DecoderConfig, epochs: EpochSet, store: Store, threads: int = 2,
             progress.note(f"{len(folds) - len(todo)} fold(s) kept from an earlier, interrupted run")
         jobs = [FoldJob(s, str(epochs.directory), config, str(work), max(1, threads // folds_parallel)) for s in todo]
         if folds_parallel == 1:
-            progress.start("LOSO folds (epochs)", len(jobs) * config.max_epochs)
+            progress.start("LOSO folds (epochs)", len(jobs) * config.max_epochs, unit="epochs")
             for job in jobs:
                 result = train_fold(job, cohort, on_epoch=progress.advance)
                 progress.advance(config.max_epochs - len(result["history"]))  # early stopping skipped these
         else:
-            progress.start("LOSO folds", len(jobs))
+            progress.start("LOSO folds", len(jobs), unit="folds")
             context = multiprocessing.get_context("spawn")  # torch and fork do not mix
             with ProcessPoolExecutor(max_workers=folds_parallel, mp_context=context) as pool:
                 for _ in pool.map(train_fold, jobs):
