@@ -1,0 +1,1 @@
+"""The robot side: the pick-and-place scene, its ideal path, metrics, rewards and the observer."""
