@@ -1,8 +1,8 @@
 """Benchmark: EEGNet decoder training throughput, single-epoch inference latency and LOSO time.
 
 Throughput and latency are measured in one process on the default cohort's epochs, for
-rlihf's settings (torch threads set deliberately) against a reference run of the same
-network with torch's default threading. The LOSO time is one full `rlihf pretrain-decoder`
+rlihf's settings (torch threads set deliberately, freed memory kept for reuse) against a
+reference run of the same network with torch's and glibc's defaults. The LOSO time is one full `rlihf pretrain-decoder`
 on the default cohort (12 folds), skipped with --no-loso.
 
     .venv/bin/python benchmarks/bench_decoder.py [--threads 2] [--no-loso]
@@ -26,7 +26,7 @@ ROOT = HERE.parent
 sys.path.insert(0, str(ROOT / "src"))
 
 from rlihf_cli.artefacts import EpochSet  # noqa: E402
-from rlihf_cli.eeg.decoder import DecoderConfig, FoldDecoder, class_weights, load_cohort  # noqa: E402
+from rlihf_cli.eeg.decoder import DecoderConfig, FoldDecoder, class_weights, keep_freed_memory, load_cohort  # noqa: E402
 from rlihf_cli.eeg.eegnet import EEGNet  # noqa: E402
 from rlihf_cli.store import Store  # noqa: E402
 
@@ -81,10 +81,10 @@ def main() -> None:
     y = cohort.y[:2000]
 
     result: dict = {"threads": args.threads, "torch_default_threads": DEFAULT_THREADS}
-    reference, ours = [], []
-    for _ in range(3):  # interleaved, medians: the machine is shared and noisy
-        reference.append(train_throughput(X, y, config, None))
-        ours.append(train_throughput(X, y, config, args.threads))
+    # the reference (torch and glibc defaults) first: rlihf's memory setting cannot be undone in-process
+    reference = [train_throughput(X, y, config, None) for _ in range(3)]
+    keep_freed_memory()
+    ours = [train_throughput(X, y, config, args.threads) for _ in range(3)]
     result["train_samples_per_s_torch_default"] = float(np.median(reference))
     result["train_samples_per_s"] = float(np.median(ours))
     result["train_samples_per_s_1_thread"] = train_throughput(X, y, config, 1)  # what each of two parallel folds gets

@@ -11,6 +11,7 @@ interrupted run resumes; ``folds_parallel`` trains folds in separate processes.
 from __future__ import annotations
 
 import copy
+import ctypes
 import csv
 import json
 import multiprocessing
@@ -229,8 +230,24 @@ def _fold_files(work_dir: Path, subject: str) -> tuple[Path, Path]:
     return work_dir / f"sub-{subject}.pt", work_dir / f"sub-{subject}.json"
 
 
+def keep_freed_memory() -> None:
+    """Let glibc keep large freed blocks for reuse instead of unmapping them.
+
+    Each training step allocates activation buffers of tens of MB; by default glibc maps
+    and unmaps them every time, and zeroing fresh pages took a third of the CPU time
+    (sys 12.1 s -> 0.7 s in the decoder benchmark's training loop). No-op off glibc.
+    """
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+        libc.mallopt(-3, 1 << 30)  # M_MMAP_THRESHOLD: serve blocks below 1 GiB from the heap
+        libc.mallopt(-1, (1 << 31) - 1)  # M_TRIM_THRESHOLD: do not give the heap top back eagerly
+    except (OSError, AttributeError):
+        pass
+
+
 def train_fold(job: FoldJob, cohort: Cohort | None = None, on_epoch: Callable[[], None] | None = None) -> dict[str, Any]:
     """Train and test EEGNet and LDA for one held-out subject; results go to the work directory."""
+    keep_freed_memory()
     torch.set_num_threads(job.threads)
     if cohort is None:
         cohort = load_cohort(EpochSet.load(Path(job.epochs_dir)))
