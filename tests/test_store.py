@@ -222,3 +222,18 @@ def test_gc_keep_latest(tmp_path):
     assert len(removed) == 2
     assert [m["key"] for m in store.manifests("thing")] == newest_two
     assert len(store.manifests("other")) == 1
+
+
+def test_replace_atomically_keeps_the_old_file_when_the_write_fails(tmp_path):
+    from rlihf_cli.store import replace_atomically
+
+    target = tmp_path / "result.json"
+    target.write_text("old")
+    with pytest.raises(RuntimeError):
+        with replace_atomically(target) as tmp:
+            tmp.write_text("half")
+            raise RuntimeError("killed mid-write")
+    assert target.read_text() == "old" and list(tmp_path.iterdir()) == [target]
+    with replace_atomically(target) as tmp:
+        tmp.write_text("new")
+    assert target.read_text() == "new" and list(tmp_path.iterdir()) == [target]

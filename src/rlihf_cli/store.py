@@ -48,6 +48,22 @@ def sha256_file(path: Path) -> str:
         return hashlib.file_digest(fh, "sha256").hexdigest()  # reads into one reused buffer, GIL released
 
 
+@contextmanager
+def replace_atomically(path: Path) -> Iterator[Path]:
+    """Yield a temporary path beside ``path``; on success it is renamed onto ``path``.
+
+    Readers see the old file or the whole new one, never half of one; a crash leaves
+    at most a stray temporary file, which is removed if the write raised.
+    """
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
 def package_versions() -> dict[str, str | None]:
     """Installed versions of the packages that shape results (read from metadata, no import)."""
     versions: dict[str, str | None] = {}

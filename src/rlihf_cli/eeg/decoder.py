@@ -15,7 +15,6 @@ import ctypes
 import csv
 import json
 import multiprocessing
-import os
 import shutil
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass
@@ -32,7 +31,7 @@ from rlihf_cli.eeg.lda import fit_lda, lda_channels, window_means
 from rlihf_cli.eeg.metrics import classification_metrics
 from rlihf_cli.errors import BadInput
 from rlihf_cli.progress import Progress, Silent
-from rlihf_cli.store import Store
+from rlihf_cli.store import Store, replace_atomically
 
 
 @dataclass(frozen=True)
@@ -274,11 +273,11 @@ def train_fold(job: FoldJob, cohort: Cohort | None = None, on_epoch: Callable[[]
 
     rows = [row("eegnet", p_val, p_test, len(history), best_epoch), row("lda", lda_val, lda_test, 0, 0)]
     weights_path, result_path = _fold_files(Path(job.work_dir), job.held_out)
-    torch.save(model.state_dict(), weights_path.with_suffix(".pt.tmp"))
-    os.replace(weights_path.with_suffix(".pt.tmp"), weights_path)
+    with replace_atomically(weights_path) as tmp:
+        torch.save(model.state_dict(), tmp)
     result = {"metrics": rows, "history": [{"subject": job.held_out, **h} for h in history], "indices": {"train": train.tolist(), "val": val.tolist(), "test": test.tolist()}}
-    result_path.with_suffix(".json.tmp").write_text(json.dumps(result))
-    os.replace(result_path.with_suffix(".json.tmp"), result_path)  # the fold counts as done once this exists
+    with replace_atomically(result_path) as tmp:  # the fold counts as done once this exists
+        tmp.write_text(json.dumps(result))
     return result
 
 

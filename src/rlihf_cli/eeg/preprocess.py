@@ -9,7 +9,6 @@ done, so memory is bounded by one recording and an interrupted run resumes.
 
 from __future__ import annotations
 
-import os
 import threading
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -24,7 +23,7 @@ from rlihf_cli.eeg.readers import Recording, combined_hash, find_recordings, has
 from rlihf_cli.eeg.spec import SYNTHETIC_SPEC, DatasetSpec
 from rlihf_cli.errors import BadInput
 from rlihf_cli.progress import Progress, Silent
-from rlihf_cli.store import Store
+from rlihf_cli.store import Store, replace_atomically
 
 
 @dataclass(frozen=True)
@@ -196,10 +195,8 @@ def preprocess_subject(
 
 
 def _save_part(path: Path, subject: SubjectEpochs) -> None:
-    tmp = path.with_suffix(f".tmp{os.getpid()}")
-    with h5py.File(tmp, "w") as h5:
+    with replace_atomically(path) as tmp, h5py.File(tmp, "w") as h5:
         subject.write(h5.create_group("subject"))
-    os.replace(tmp, path)
 
 
 def _load_part(path: Path) -> SubjectEpochs:

@@ -15,7 +15,6 @@ first ones, and the same seed gives identical bytes.
 from __future__ import annotations
 
 import json
-import os
 from dataclasses import asdict, dataclass
 from datetime import datetime, timedelta, timezone
 from pathlib import Path
@@ -25,6 +24,7 @@ import numpy as np
 
 from rlihf_cli.eeg.brainvision import Marker, stimulus_code, write_brainvision
 from rlihf_cli.eeg.montage import ACTICHAMP_32, positions, standard_positions
+from rlihf_cli.store import replace_atomically
 
 GENERATOR_VERSION = 1
 TRIAL_START_CODE = 1
@@ -254,9 +254,8 @@ def _write_ground_truth(out_dir: Path, config: SynthConfig, truths: list[Subject
         },
         "subjects": [asdict(t) for t in truths],
     }
-    tmp = out_dir / f".{GROUND_TRUTH_FILE}.tmp"
-    tmp.write_text(json.dumps(ground_truth, indent=2) + "\n")
-    os.replace(tmp, out_dir / GROUND_TRUTH_FILE)
+    with replace_atomically(out_dir / GROUND_TRUTH_FILE) as tmp:
+        tmp.write_text(json.dumps(ground_truth, indent=2) + "\n")
 
 
 def finished_subjects(out_dir: Path, config: SynthConfig) -> dict[str, SubjectTruth] | None:
