@@ -187,6 +187,55 @@ def pretrain_decoder(
     _emit_key(decoder.key)
 
 
+# -- the robot task ---------------------------------------------------------------------------
+
+
+@app.command()
+def rollout(
+    policy: Annotated[str, typer.Option(help="Reference policy: expert (the scripted path follower) or random (uniform actions).")] = "expert",
+    episodes: Annotated[int, typer.Option(help="Episodes to run, seeded seed, seed+1, ...")] = 3,
+    seed: Annotated[int, typer.Option(help="Seed of the first episode (the can's start offset, random actions).")] = 0,
+    action: Annotated[str, typer.Option(help="Arm control: position (OSC_POSITION, 4-dim action) or pose (OSC_POSE, 7-dim).")] = "position",
+    horizon: Annotated[int, typer.Option(help="Control steps per episode at 20 Hz.")] = 1000,
+    as_json: Annotated[bool, typer.Option("--json", help="Also print one JSON object per episode to stdout.")] = False,
+    quiet: QuietOption = False,
+) -> None:
+    """Roll out the scripted expert or random actions in the pick-and-place scene and print the thesis's metrics."""
+    from rlihf_cli.sim.rollout import POLICIES, roll_out_policy
+    from rlihf_cli.sim.scene import ACTION_MODES, SceneConfig
+    from rlihf_cli.sim.env import TaskConfig
+
+    if policy not in POLICIES:
+        raise BadInput(f"--policy must be one of {', '.join(POLICIES)}, not {policy!r}.")
+    if action not in ACTION_MODES:
+        raise BadInput(f"--action must be one of {', '.join(ACTION_MODES)}, not {action!r}.")
+    if episodes < 1 or horizon < 1:
+        raise BadInput(f"--episodes and --horizon must be at least 1 (got {episodes} and {horizon}).")
+    config = TaskConfig(scene=SceneConfig(action=action, horizon=horizon))
+    with _progress(quiet, "steps") as progress:
+        results = [e.summary() for e in roll_out_policy(policy, list(range(seed, seed + episodes)), config, progress=progress)]
+    if not quiet:
+        columns = {  # field: (header, format)
+            "seed": ("seed", "{}"), "steps": ("steps", "{:.0f}"), "success": ("succ.", "{:.2f}"),
+            "path_efficiency": ("eff.", "{:.3f}"), "path_deviation": ("dev. m", "{:.4f}"),
+            "collisions": ("coll.", "{:.0f}"), "min_clearance": ("clear. m", "{:.3f}"),
+            "error_fraction": ("errors", "{:.3f}"), "return_unified": ("return", "{:.2f}"),
+        }
+        table = Table(title=f"{policy}, {action} control, horizon {horizon}", caption=(
+            "eff. = ideal / executed path length; dev. = RMS distance to the ideal path; coll. = steps in contact; "
+            "clear. = minimum clearance; errors = share of steps the observer labels error; return = unified reward"))
+        for header, _ in columns.values():
+            table.add_column(header, justify="right")
+        for row in results:
+            table.add_row(*(fmt.format(float(row[c]) if c != "seed" else row[c]) for c, (_, fmt) in columns.items()))
+        means = [fmt.format(sum(float(r[c]) for r in results) / len(results)) for c, (_, fmt) in columns.items() if c != "seed"]
+        table.add_row("mean", *means, style="bold")
+        err.print(table)
+    if as_json:
+        for row in results:
+            sys.stdout.write(json.dumps(row) + "\n")
+
+
 # -- the artefact store -----------------------------------------------------------------------
 
 

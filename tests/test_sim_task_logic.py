@@ -1,0 +1,166 @@
+"""Geometry, ideal path, rewards and observer on hand-made layouts and hand-set states (no physics)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from rlihf_cli.sim.env import TaskState
+from rlihf_cli.sim.geometry import Box, distance_to_box, shortest_path_around
+from rlihf_cli.sim.metrics import path_length
+from rlihf_cli.sim.observer import ObserverConfig, judge
+from rlihf_cli.sim.path import IdealPath, PathConfig, clearances, ideal_path
+from rlihf_cli.sim.rewards import RewardConfig, dense_reward, shaping, sparse_reward, task_rewards, unified_reward
+from rlihf_cli.sim.scene import TABLE_TOP
+
+UNIT = Box("unit", (0.0, 0.0, 0.0), (1.0, 1.0, 1.0))
+
+
+def test_distance_to_box_inside_face_edge_and_corner():
+    points = np.array([[0.5, 0.5, 0.5], [0.5, 0.5, 1.3], [1.3, 1.4, 0.5], [2.0, 3.0, -2.0]])
+    assert distance_to_box(points, UNIT) == pytest.approx([0.0, 0.3, 0.5, math.sqrt(1 + 4 + 4)])
+
+
+def test_shortest_path_around_a_square_bends_at_two_corners():
+    path = shortest_path_around((-1.0, 0.0), (2.0, 0.0), [(np.array([0.0, -0.5]), np.array([1.0, 0.5]))])
+    # around either side: (-1,0) -> (0,±0.5) -> (1,±0.5) -> (2,0)
+    assert path_length(path) == pytest.approx(2 * math.hypot(1, 0.5) + 1.0)
+    assert len(path) == 4 and abs(path[1, 1]) == pytest.approx(0.5)
+
+
+def test_shortest_path_is_straight_when_nothing_is_in_the_way():
+    path = shortest_path_around((0.0, 0.0), (1.0, 1.0), [(np.array([2.0, 2.0]), np.array([3.0, 3.0]))])
+    assert np.allclose(path, [[0, 0], [1, 1]])
+
+
+def test_shortest_path_refuses_a_walled_off_goal():
+    walls = [(np.array([-1.0, -1.0]), np.array([1.0, -0.9])), (np.array([-1.0, 0.9]), np.array([1.0, 1.0])),
+             (np.array([-1.0, -1.0]), np.array([-0.9, 1.0])), (np.array([0.9, -1.0]), np.array([1.0, 1.0]))]
+    with pytest.raises(ValueError, match="no way"):
+        shortest_path_around((0.0, 0.0), (3.0, 0.0), walls)
+
+
+# -- the ideal path on a hand-made layout ------------------------------------------------------
+
+CONFIG = PathConfig(margin=0.05, buffer=0.01, transit_height=0.2, grasp_height=0.04, tool_radius=0.02, tool_depth=0.04)
+TALL = Box("tall", (0.0, -0.02, TABLE_TOP), (0.04, 0.02, TABLE_TOP + 0.3))
+LOW = Box("low", (0.0, 0.3, TABLE_TOP), (0.04, 0.34, TABLE_TOP + 0.03))
+
+
+def test_ideal_path_goes_around_tall_obstacles_and_over_low_ones():
+    start, can, goal = (-0.3, -0.3, TABLE_TOP + 0.25), (0.02, -0.2), (0.02, 0.5)
+    path = ideal_path(start, can, goal, [TALL, LOW], CONFIG)
+    grow = CONFIG.margin + CONFIG.buffer + CONFIG.tool_radius
+    transit = TABLE_TOP + CONFIG.transit_height
+    assert np.allclose(path.waypoints[0], start)
+    assert np.allclose(path.waypoints[path.grasp_index], [*can, TABLE_TOP + 0.04])
+    assert np.allclose(path.waypoints[-1], [*goal, TABLE_TOP + 0.04])
+    carry_transit = path.carry[1:-1]
+    assert np.allclose(carry_transit[:, 2], transit)
+    # it bends at the corners of the tall box grown by margin + buffer + tool radius
+    corners = {(round(x, 6), round(y, 6)) for x in (0.0 - grow, 0.04 + grow) for y in (-0.02 - grow, 0.02 + grow)}
+    bends = {(round(x, 6), round(y, 6)) for x, y in carry_transit[1:-1, :2]}
+    assert bends and bends <= corners
+    # the low box is passed straight over: no bend near it, and the tool keeps the margin
+    assert all(abs(y - 0.32) > 0.05 for _, y in carry_transit[1:-1, :2])
+    dense = np.concatenate([np.linspace(a, b, 50) for a, b in zip(path.waypoints[:-1], path.waypoints[1:])])
+    gaps = np.array([clearances(p, [TALL, LOW], CONFIG) for p in dense])
+    transit_points = np.isclose(dense[:, 2], transit)
+    assert gaps[transit_points].min() >= CONFIG.margin + CONFIG.buffer - 1e-9
+
+
+def test_locate_uses_the_reach_part_before_the_grasp_and_the_carry_part_after():
+    waypoints = np.array([[0, 0, 1.0], [1, 0, 1.0], [1, 0, 0.0], [1, 0, 1.0], [1, 1, 1.0]])
+    path = IdealPath(waypoints, grasp_index=2)
+    assert path.reach_length == pytest.approx(2.0) and path.length == pytest.approx(4.0)
+    s, d, nxt = path.locate(np.array([1.0, 0.0, 0.5]), grasped=False)
+    assert (s, d) == pytest.approx((1.5, 0.0)) and np.allclose(nxt, [1, 0, 0])
+    s, d, nxt = path.locate(np.array([1.0, 0.0, 0.5]), grasped=True)
+    assert (s, d) == pytest.approx((2.5, 0.0)) and np.allclose(nxt, [1, 0, 1])
+    s, d, _ = path.locate(np.array([1.0, 0.5, 1.1]), grasped=True)
+    assert (s, d) == pytest.approx((3.5, 0.1))
+
+
+def test_clearance_counts_the_held_can():
+    eef = np.array([0.5, 0.5, TABLE_TOP + 0.5])
+    box = Box("b", (0.5 - 0.01, 0.5 + 0.2, TABLE_TOP), (0.5 + 0.01, 0.5 + 0.3, TABLE_TOP + 0.6))
+    free = clearances(eef, [box], CONFIG)
+    assert free == pytest.approx([0.2 - CONFIG.tool_radius])
+    held = clearances(eef, [box], CONFIG, held_can=eef + [0, 0.1, -0.05], can_radius=0.03, can_half_height=0.04)
+    assert held == pytest.approx([0.1 - 0.03])
+
+
+# -- rewards and observer on hand-set states -------------------------------------------------------
+
+PATH = IdealPath(np.array([[0, 0, 1.0], [0, 0, 0.0], [0, 0, 1.0], [1, 0, 1.0]]), grasp_index=1)  # L = 3, reach 1
+
+
+def state(eef, can=None, grasped=False, contact=False, clearance=0.2, success=False, step=1) -> TaskState:
+    eef = np.asarray(eef, dtype=float)
+    progress, deviation, next_waypoint = PATH.locate(eef, grasped)
+    return TaskState(
+        step=step, eef=eef, can=np.asarray(eef if can is None else can, dtype=float), grasped=grasped,
+        contacts=np.array([contact, False]), clearances=np.array([clearance, 0.5]), success=success,
+        progress=progress, deviation=deviation, next_waypoint=next_waypoint,
+    )
+
+
+REWARDS = RewardConfig()
+
+
+def test_sparse_pays_success_and_charges_contact_and_nothing_else():
+    assert sparse_reward(state([0, 0, 0.5], can=[0, 0, 0]), REWARDS) == 0.0
+    assert sparse_reward(state([0, 0, 0.5], contact=True), REWARDS) == -REWARDS.collision_penalty
+    assert sparse_reward(state([1, 0, 1.0], grasped=True, success=True), REWARDS) == REWARDS.success_bonus
+
+
+def test_success_bonus_is_paid_once_per_episode():
+    """The bonus comes with the step that succeeds, and success ends the episode (terminated)."""
+    before = state([1, 0, 1.0], grasped=True)
+    after = state([1, 0, 1.0], grasped=True, success=True, step=2)
+    rewards = task_rewards(before, after, PATH, REWARDS)
+    assert rewards["sparse"] == REWARDS.success_bonus
+    assert rewards["dense"] == pytest.approx(REWARDS.success_bonus + 1.0)
+    assert rewards["unified"] == pytest.approx(REWARDS.unified_success)
+
+
+def test_dense_matches_its_formula_and_grows_along_the_path():
+    can = np.array([0.0, 0.0, 0.0])
+    reach = state([0, 0, 0.5], can=can)
+    assert shaping(reach, PATH, REWARDS) == pytest.approx(0.3 * (1 - math.tanh(10 * 0.5)) * 1.0)
+    carried = [state([x, 0, 1.0], grasped=True) for x in np.linspace(0, 1, 6)]
+    values = [dense_reward(s, PATH, REWARDS) for s in carried]
+    assert np.all(np.diff(values) > 0)
+    assert values[0] == pytest.approx(0.4 + 0.6 * (1 / 2)) and values[-1] == pytest.approx(1.0)
+    off = state([0.5, 0.05, 1.0], grasped=True)
+    assert shaping(off, PATH, REWARDS) == pytest.approx(0.4 + 0.6 * 0.75 * (0.5 + 0.5 * math.exp(-1)))
+    assert dense_reward(state([0.5, 0, 1.0], grasped=True, contact=True), PATH, REWARDS) == pytest.approx(0.4 + 0.6 * 0.75 - 1)
+
+
+def test_unified_rewards_progress_on_the_path_only():
+    a, b = state([0.2, 0, 1.0], grasped=True), state([0.5, 0, 1.0], grasped=True)
+    assert unified_reward(a, b, PATH, REWARDS) == pytest.approx(REWARDS.unified_progress * 0.3 / 3)
+    assert unified_reward(b, a, PATH, REWARDS) == pytest.approx(-REWARDS.unified_progress * 0.3 / 3)
+    far = state([0.5, 0.5, 1.0], grasped=True)
+    assert abs(unified_reward(a, far, PATH, REWARDS)) < 1e-6
+
+
+OBSERVER = ObserverConfig(margin=0.05, path_tolerance=0.05, away_tolerance=0.002)
+
+
+def test_observer_a_step_toward_the_next_waypoint_with_clearance_is_correct():
+    a, b = state([0.2, 0, 1.0], grasped=True), state([0.25, 0, 1.0], grasped=True, clearance=0.08)
+    assert judge(a, b, OBSERVER).error is False
+
+
+def test_observer_errors_and_their_reasons():
+    a = state([0.2, 0, 1.0], grasped=True)
+    assert judge(a, state([0.25, 0, 1.0], grasped=True, clearance=0.03), OBSERVER).reason == "clearance"
+    assert judge(a, state([0.25, 0, 1.0], grasped=True, contact=True), OBSERVER).reason == "collision"
+    assert judge(a, state([0.25, 0.08, 1.0], grasped=True), OBSERVER).reason == "off-path"
+    assert judge(a, state([0.15, 0, 1.0], grasped=True), OBSERVER).reason == "away"
+    # thresholds are options: a wider margin turns the same step into an error
+    step = state([0.25, 0, 1.0], grasped=True, clearance=0.08)
+    assert judge(a, step, ObserverConfig(margin=0.1)).reason == "clearance"
