@@ -129,7 +129,7 @@ def test_success_bonus_is_paid_once_per_episode():
 def test_dense_matches_its_formula_and_grows_along_the_path():
     can = np.array([0.0, 0.0, 0.0])
     reach = state([0, 0, 0.5], can=can)
-    assert shaping(reach, PATH, REWARDS) == pytest.approx(0.3 * (1 - math.tanh(10 * 0.5)) * 1.0)
+    assert shaping(reach, PATH, REWARDS) == pytest.approx(0.3 * (1 - math.tanh(5 * 0.5)) * 1.0)
     carried = [state([x, 0, 1.0], grasped=True) for x in np.linspace(0, 1, 6)]
     values = [dense_reward(s, PATH, REWARDS) for s in carried]
     assert np.all(np.diff(values) > 0)

@@ -241,3 +241,40 @@ class Decoder(Artefact):
         model = EEGNet(EEGNetShape(**info["shape"]))
         model.load_state_dict(torch.load(self.directory / "folds" / f"sub-{subject}.pt", weights_only=True))
         return FoldDecoder(subject, model, info["scale"], info["ch_names"])
+
+
+class Policy(Artefact):
+    """A finished SAC run: every checkpoint, the final model, the episode log and the feedback summary."""
+
+    kind = "policy"
+    schema_version = 1
+    made_by = "train"
+    CHECKPOINTS = "checkpoints"  # step_0010000.zip, ... (SB3 SAC.load opens each)
+    FINAL = "final.zip"
+    EPISODES = "episodes.csv"  # one row per training episode
+    FEEDBACK = "feedback.json"  # decoder online accuracy and mean p(error) per observer label (rlihf), else null
+
+    def checkpoints(self) -> list[tuple[int, Path]]:
+        """(step, path) of every checkpoint, in training order."""
+        paths = sorted((self.directory / self.CHECKPOINTS).glob("step_*.zip"))
+        return [(int(p.stem.removeprefix("step_")), p) for p in paths]
+
+    def load_model(self, path: Path | None = None, device: str = "cpu"):
+        """The final model (or the checkpoint at ``path``) as an SB3 SAC."""
+        from stable_baselines3 import SAC
+
+        return SAC.load(path or self.directory / self.FINAL, device=device)
+
+    def episodes(self) -> list[dict[str, Any]]:
+        import csv
+
+        with open(self.directory / self.EPISODES, newline="") as fh:
+            rows = list(csv.DictReader(fh))
+        for row in rows:
+            for name, value in row.items():
+                row[name] = value == "True" if name == "success" else int(value) if name in ("episode", "end_step", "steps", "collisions") else float(value)
+        return rows
+
+    @property
+    def feedback(self) -> dict[str, Any] | None:
+        return json.loads((self.directory / self.FEEDBACK).read_text())

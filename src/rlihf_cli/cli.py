@@ -236,6 +236,79 @@ def rollout(
             sys.stdout.write(json.dumps(row) + "\n")
 
 
+@app.command()
+def train(
+    reward: Annotated[str, typer.Option(help="Training reward: sparse, dense or rlihf (sparse + w_hf * (1 - p_error) from the EEG decoder).")] = "rlihf",
+    subject: Annotated[Optional[str], typer.Option(help="Whose EEG gives the feedback (rlihf only), e.g. 5.")] = None,
+    seed: Annotated[int, typer.Option(help="Seed of SAC, the environment and the epoch draws.")] = 0,
+    steps: Annotated[int, typer.Option(help="Training steps (control steps at 20 Hz).")] = 150_000,
+    eval_every: Annotated[int, typer.Option(help="Checkpoint interval in steps; `rlihf evaluate` rolls every checkpoint out.")] = 10_000,
+    w_hf: Annotated[float, typer.Option(help="Weight of the human feedback in [0, 10] (rlihf); start weight of a linear schedule.")] = 0.1,
+    w_hf_schedule: Annotated[str, typer.Option(help="constant, or linear from --w-hf to --w-hf-end over the run.")] = "constant",
+    w_hf_end: Annotated[Optional[float], typer.Option(help="Final weight of the linear schedule.")] = None,
+    decoder: Annotated[Optional[str], typer.Option("--decoder", help="Decoder key or prefix; default: the newest decoder.")] = None,
+    epochs: Annotated[Optional[str], typer.Option("--epochs", help="EpochSet key or prefix whose epochs are replayed; default: the decoder's own.")] = None,
+    feedback: Annotated[str, typer.Option(help="streaming (ring buffer and decoder every step) or lookup (precomputed; identical rewards).")] = "streaming",
+    action: Annotated[str, typer.Option(help="Arm control: position (4-dim action) or pose (7-dim).")] = "position",
+    horizon: Annotated[int, typer.Option(help="Control steps per episode.")] = 1000,
+    lr: Annotated[float, typer.Option(help="SAC learning rate (SB3 default).")] = 3e-4,
+    buffer_size: Annotated[Optional[int], typer.Option(help="Replay buffer size in transitions; default: --steps (SB3's 1e6 never fills sooner).")] = None,
+    batch_size: Annotated[int, typer.Option(help="SAC batch size (SB3 default).")] = 256,
+    tau: Annotated[float, typer.Option(help="Target network Polyak coefficient (SB3 default).")] = 0.005,
+    gamma: Annotated[float, typer.Option(help="Discount factor (SB3 default).")] = 0.99,
+    learning_starts: Annotated[int, typer.Option(help="Random-action steps before learning (SB3 default).")] = 100,
+    train_freq: Annotated[int, typer.Option(help="Environment steps between gradient phases (SB3 default).")] = 1,
+    gradient_steps: Annotated[int, typer.Option(help="Gradient steps per phase (SB3 default).")] = 1,
+    ent_coef: Annotated[str, typer.Option(help="Entropy coefficient: auto, auto_<start> or a number (SB3 default auto).")] = "auto",
+    net_arch: Annotated[str, typer.Option(help="Hidden layer sizes of actor and critics, comma-separated.")] = "256,256",
+    threads: Annotated[int, typer.Option(help="torch threads (1 lets two runs share this machine's 2 cores).")] = 1,
+    tensorboard: Annotated[Optional[Path], typer.Option(help="Also write TensorBoard logs here (needs the tensorboard package).")] = None,
+    store: StoreOption = DEFAULT_ROOT,
+    quiet: QuietOption = False,
+) -> None:
+    """Train a SAC policy in the pick-and-place scene -> Policy artefact (resumes an interrupted run)."""
+    from rlihf_cli.artefacts import Decoder, EpochSet
+    from rlihf_cli.rl import train as stage
+    from rlihf_cli.sim.env import TaskConfig
+    from rlihf_cli.sim.scene import ACTION_MODES, SceneConfig
+
+    if action not in ACTION_MODES:
+        raise BadInput(f"--action must be one of {', '.join(ACTION_MODES)}, not {action!r}.")
+    try:
+        layers = tuple(int(x) for x in net_arch.split(","))
+    except ValueError:
+        raise BadInput(f"--net-arch must be comma-separated layer sizes such as 256,256, not {net_arch!r}.") from None
+    if horizon < 1 or any(n < 1 for n in layers):
+        raise BadInput(f"--horizon ({horizon}) and every --net-arch layer must be at least 1.")
+    sac = stage.SACSettings(
+        learning_rate=lr, buffer_size=buffer_size, batch_size=batch_size, tau=tau, gamma=gamma, learning_starts=learning_starts,
+        train_freq=train_freq, gradient_steps=gradient_steps, ent_coef=ent_coef, net_arch=layers,
+    )
+    config = stage.TrainConfig(
+        reward=reward, subject=subject, seed=seed, steps=steps, eval_every=eval_every, w_hf=w_hf, w_hf_schedule=w_hf_schedule,
+        w_hf_end=w_hf_end, sac=sac, task=TaskConfig(scene=SceneConfig(action=action, horizon=horizon)),
+    )
+    config.check()
+    s = Store(store)
+    decoder_artefact = epoch_set = None
+    if reward == "rlihf":
+        decoder_artefact = Decoder.resolve(s, decoder)
+        epoch_set = EpochSet.resolve(s, epochs or decoder_artefact.manifest["inputs"]["epochs"])
+        if not quiet and not decoder:
+            err.print(f"using decoder {decoder_artefact.key[:12]} (the newest; pass --decoder KEY for another) and its epoch set {epoch_set.key[:12]}")
+    with _progress(quiet, "steps") as progress:
+        policy = stage.run(config, s, epoch_set, decoder_artefact, threads=threads, feedback_mode=feedback, tensorboard=tensorboard, progress=progress)
+    if not quiet:
+        summary = policy.summary
+        table = Table(title=f"policy {policy.key[:12]}" + (" (reused)" if policy.reused else ""))
+        table.add_column("field")
+        table.add_column("value", justify="right")
+        for name in ("reward", "subject", "seed", "steps", "episodes", "checkpoints", "last_10_success_rate", "steps_per_s", "online_accuracy"):
+            table.add_row(name.replace("_", " "), str(summary.get(name)))
+        err.print(table)
+    _emit_key(policy.key)
+
+
 # -- the artefact store -----------------------------------------------------------------------
 
 
@@ -309,3 +382,6 @@ def main() -> None:
     except BadInput as exc:
         err.print(f"error: {exc}", style="red", markup=False, highlight=False, soft_wrap=True)
         raise SystemExit(2) from None
+    except KeyboardInterrupt:
+        err.print("interrupted: finished work is kept; run the same command again to resume.", style="yellow", markup=False, highlight=False)
+        raise SystemExit(130) from None

@@ -12,6 +12,8 @@ class Progress(Protocol):
 
     def advance(self, amount: float = 1.0) -> None: ...
 
+    def describe(self, description: str) -> None: ...
+
     def note(self, message: str) -> None: ...
 
 
@@ -22,6 +24,9 @@ class Silent:
         pass
 
     def advance(self, amount: float = 1.0) -> None:
+        pass
+
+    def describe(self, description: str) -> None:
         pass
 
     def note(self, message: str) -> None:
@@ -68,6 +73,11 @@ class RichProgress:
         if speed:
             rate = f"{speed:.2f} {self.unit}/s" if speed >= 1 else f"{1 / speed:.1f} s/{self.unit.rstrip('s')}"
             self._bar.update(self._task, rate=rate)
+
+    def describe(self, description: str) -> None:
+        """Replace the bar's description (e.g. with the last episode's return)."""
+        if self._task is not None:
+            self._bar.update(self._task, description=description)
 
     def note(self, message: str) -> None:
         self.console.print(message, markup=False, highlight=False, soft_wrap=True)

@@ -9,7 +9,7 @@ along it (the carry part counts only while the can is grasped), ``phi = s / L``.
 
 - **sparse**: ``r = B * success - C * contact``.
 - **dense** (training): ``r = sparse + h`` with the staged shaping
-  ``h = 0.3 * (1 - tanh(10 |e - c|)) * (0.5 + 0.5 a)`` before the grasp and
+  ``h = 0.3 * (1 - tanh(5 |e - c|)) * (0.5 + 0.5 a)`` before the grasp and
   ``h = 0.4 + 0.6 * ((s - L_reach) / L_carry) * (0.5 + 0.5 a)`` while grasping, so
   ``0 <= h <= 1``: reach the can, grasp it, carry it along the path, lower it onto the goal.
   ``B`` exceeds what hovering just short of the goal could earn (``1 / (1 - gamma)`` = 100
@@ -62,7 +62,7 @@ def shaping(state: TaskState, path: IdealPath, config: RewardConfig) -> float:
     """The dense reward's staged term h in [0, 1]."""
     on_path = 0.5 + 0.5 * alignment(state, config)
     if not state.grasped:
-        reach = 1.0 - np.tanh(10.0 * float(np.linalg.norm(state.eef - state.can)))
+        reach = 1.0 - np.tanh(5.0 * float(np.linalg.norm(state.eef - state.can)))
         return float(0.3 * reach * on_path)
     carried = path.length - path.reach_length
     fraction = np.clip((state.progress - path.reach_length) / carried, 0.0, 1.0) if carried > 0 else 1.0

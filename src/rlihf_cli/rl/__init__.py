@@ -1,0 +1,1 @@
+"""Reinforcement learning: the training reward, SAC training with checkpoints, and (later) evaluation."""

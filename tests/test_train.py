@@ -1,0 +1,229 @@
+"""`rlihf train`: the EEG feedback path, reward composition, SAC runs into Policy artefacts, resume, bad input."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from conftest import FRONTAL_8, store_epochset, strong_errp_cohort
+from rlihf_cli.eeg.streaming import RingBuffer
+from rlihf_cli.rl.feedback import EpochSampler, LookupFeedback, StreamingFeedback, WeightSchedule
+from rlihf_cli.rl.reward import TrainingReward
+from rlihf_cli.rl.train import SACSettings, TrainConfig, run
+from rlihf_cli.sim.env import TaskConfig, make_env
+from rlihf_cli.sim.scene import SceneConfig
+from rlihf_cli.store import Store
+
+TINY_SAC = SACSettings(learning_starts=50, batch_size=32, net_arch=(32, 32))
+SHORT_TASK = TaskConfig(scene=SceneConfig(horizon=60))
+
+
+def tiny(reward: str, **overrides) -> TrainConfig:
+    return TrainConfig(**{"reward": reward, "steps": 200, "eval_every": 100, "sac": TINY_SAC, "task": SHORT_TASK, **overrides})
+
+
+@pytest.fixture(scope="module")
+def eeg_store(tmp_path_factory):
+    """A store with a hand-made 3-subject epoch set (8 channels, 1 s at 64 Hz) and its LOSO decoder."""
+    from rlihf_cli.eeg import decoder as decoder_stage
+
+    store = Store(tmp_path_factory.mktemp("store"))
+    epochs = store_epochset(store, strong_errp_cohort(n_epochs=60), 64.0, FRONTAL_8, "train-tests")
+    decoder = decoder_stage.run(decoder_stage.DecoderConfig(max_epochs=2, patience=2, batch_size=32), epochs, store, threads=1)
+    return store, epochs, decoder
+
+
+class StubDecoder:
+    """Returns a fixed p, or (``marker=True``) the window's first sample, which identifies the epoch."""
+
+    def __init__(self, p: float = 0.3, marker: bool = False):
+        self.p, self.marker, self.windows = p, marker, []
+
+    def predict_proba(self, X):
+        self.windows.append(np.array(X[0]))
+        return np.array([float(X[0, 0, 0])]) if self.marker else np.array([self.p])
+
+
+def marked_epochs(n: int = 30, channels: int = 2, times: int = 64) -> tuple[np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(0)
+    X = rng.normal(size=(n, channels, times)).astype(np.float32)
+    X[:, 0, 0] = np.arange(n) / n  # epoch i starts with i / n
+    y = (np.arange(n) % 3 == 0).astype(int)
+    return X, y
+
+
+# -- the feedback path ------------------------------------------------------------------------------
+
+
+def test_ring_buffer_windows_equal_the_streamed_epochs_across_wrap_around():
+    X, y = marked_epochs()
+    stub = StubDecoder(marker=True)
+    channel = StreamingFeedback(X, stub, sfreq=64.0, control_freq=20.0)
+    order = np.random.default_rng(1).integers(0, len(X), 300)
+    for event, index in enumerate(order):
+        assert channel.p_error(int(index)) == pytest.approx(index / len(X))
+        assert np.array_equal(stub.windows[-1], X[index])  # sample for sample
+        assert channel.onset(event) == round(event * 3.2)
+    assert channel.buffer.end > 3 * channel.buffer.capacity  # it wrapped around several times
+
+
+def test_ring_buffer_refuses_gaps_and_overwritten_samples():
+    buffer = RingBuffer(1, capacity=10)
+    buffer.write(0, np.arange(8)[None])
+    with pytest.raises(ValueError, match="gap"):
+        buffer.write(9, np.zeros((1, 2)))
+    buffer.write(8, np.arange(8, 16)[None])
+    assert buffer.window(6, 10).ravel().tolist() == list(range(6, 16))
+    with pytest.raises(ValueError, match="not in the buffer"):
+        buffer.window(5, 3)
+
+
+def test_epochs_are_drawn_without_replacement_until_the_pool_is_used_up():
+    y = np.array([0, 1, 1, 0, 1, 0, 0, 1, 1])
+    errors = np.flatnonzero(y == 1)
+    sampler = EpochSampler(y, seed=4)
+    first = [sampler.draw(True) for _ in range(len(errors))]
+    second = [sampler.draw(True) for _ in range(len(errors))]
+    assert sorted(first) == sorted(second) == errors.tolist() and first != second
+    assert all(y[sampler.draw(False)] == 0 for _ in range(10))
+    copy = EpochSampler(y, seed=4)
+    copy.restore(sampler.state())
+    assert [copy.draw(True) for _ in range(12)] == [sampler.draw(True) for _ in range(12)]
+    assert [EpochSampler(y, seed=4).draw(True) for _ in range(1)] == first[:1]
+
+
+def test_weight_schedules():
+    assert WeightSchedule("constant", 0.4, 0.4, 100)(77) == 0.4
+    linear = WeightSchedule("linear", 0.1, 0.7, 100)
+    assert [linear(0), linear(50), linear(100), linear(500)] == pytest.approx([0.1, 0.4, 0.7, 0.7])
+
+
+def test_rlihf_reward_is_the_sparse_reward_plus_weighted_feedback_exactly():
+    X, y = marked_epochs()
+    env = TrainingReward(
+        make_env(SHORT_TASK, reward="sparse"), "rlihf", sampler=EpochSampler(y, 0),
+        feedback=LookupFeedback(X, StubDecoder(p=0.3)), schedule=WeightSchedule("constant", 0.4, 0.4, 100),
+    )
+    try:
+        env.reset(seed=0)
+        env.action_space.seed(0)
+        for _ in range(40):
+            _, reward, _, _, info = env.step(env.action_space.sample())
+            assert reward == info["rewards"]["sparse"] + 0.4 * (1 - 0.3)
+            assert y[info["feedback"]["epoch"]] == int(info["feedback"]["error"])  # an epoch of the observed class
+    finally:
+        env.close()
+
+
+def test_streaming_and_lookup_give_identical_rewards(eeg_store):
+    store, epochs, decoder = eeg_store
+    subject = epochs.subject("02")
+    fold = decoder.fold("02")
+    rewards = {}
+    for mode in ("streaming", "lookup"):
+        channel = StreamingFeedback(subject.X, fold, 64.0, 20.0) if mode == "streaming" else LookupFeedback(subject.X, fold)
+        env = TrainingReward(make_env(SHORT_TASK, reward="sparse"), "rlihf", sampler=EpochSampler(subject.y, 3),
+                             feedback=channel, schedule=WeightSchedule("constant", 0.7, 0.7, 1))
+        env.reset(seed=5)
+        actions = np.random.default_rng(2).uniform(-1, 1, (50, 4)).astype(np.float32)
+        rewards[mode] = [env.step(a)[1] for a in actions]
+        env.close()
+    assert rewards["streaming"] == rewards["lookup"]
+    assert len(set(rewards["streaming"])) > 5  # the decoder's output varies from epoch to epoch
+
+
+# -- training runs ------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("reward", ["sparse", "dense", "rlihf"])
+def test_each_reward_trains_into_a_policy_that_loads_and_acts(eeg_store, reward, tmp_path):
+    store, epochs, decoder = eeg_store
+    store = Store(tmp_path / "store")
+    config = tiny(reward, subject="3" if reward == "rlihf" else None)
+    policy = run(config, store, epochs, decoder)
+    assert [step for step, _ in policy.checkpoints()] == [100, 200]
+    model = policy.load_model()
+    observation = make_env(SHORT_TASK).observation_space.sample()
+    action, _ = model.predict(observation, deterministic=True)
+    assert action.shape == (4,) and np.all(np.abs(action) <= 1)
+    episodes = policy.episodes()
+    assert [e["end_step"] for e in episodes] == [60, 120, 180] and all(e["steps"] == 60 for e in episodes)
+    assert policy.summary["steps"] == 200 and policy.config["reward"] == reward
+    if reward == "rlihf":
+        feedback = policy.feedback
+        assert feedback["steps"] == 200 and 0 <= feedback["online_accuracy"] <= 1
+        assert feedback["tp"] + feedback["tn"] + feedback["fp"] + feedback["fn"] == 200
+        assert policy.config["subject"] == "03" and set(policy.manifest["inputs"]) == {"epochs", "decoder"}
+        assert all(0 <= e["mean_p_error"] <= 1 for e in episodes)
+        # the episode return is the sparse return plus the weighted feedback
+        for e in episodes:
+            assert e["return"] == pytest.approx(e["return_sparse"] + 0.1 * e["steps"] * (1 - e["mean_p_error"]))
+    else:
+        assert policy.feedback is None
+        assert all(e["return"] == pytest.approx(e[f"return_{reward}"]) for e in episodes)
+
+
+def test_same_seed_same_episode_log_and_another_seed_differs(tmp_path):
+    logs = []
+    for name, seed in (("a", 0), ("b", 0), ("c", 1)):
+        policy = run(tiny("dense", seed=seed), Store(tmp_path / name))
+        logs.append((policy.directory / policy.EPISODES).read_text())
+    assert logs[0] == logs[1] and logs[0] != logs[2]
+
+
+def test_an_interrupted_run_resumes_from_its_last_checkpoint(tmp_path):
+    store = Store(tmp_path / "store")
+    config = tiny("dense")
+
+    def interrupt(step):
+        if step == 150:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        run(config, store, on_step=interrupt)
+    assert store.manifests("policy") == []  # nothing stored yet, the checkpoint waits in the work dir
+    notes = []
+
+    class Notes:
+        def start(self, *a, **k): pass
+        def advance(self, amount=1.0): pass
+        def describe(self, text): pass
+        def note(self, message): notes.append(message)
+
+    policy = run(config, store, progress=Notes())
+    assert any("resuming from the checkpoint at step 100" in n for n in notes)
+    assert [step for step, _ in policy.checkpoints()] == [100, 200]
+    ends = [e["end_step"] for e in policy.episodes()]
+    assert ends == sorted(ends) and ends[0] == 60 and ends[-1] <= 200 and 160 in ends  # a fresh episode at 100
+    assert policy.summary["steps"] == 200
+    assert not store.work_dir(policy.key).exists()
+
+
+# -- bad input --------------------------------------------------------------------------------------------
+
+
+def test_bad_training_input_exits_2_and_stores_nothing(eeg_store, cli, tmp_path):
+    store, epochs, decoder = eeg_store
+    other = Store(tmp_path / "other")
+    seven = {s: (X[:, :7], y) for s, (X, y) in strong_errp_cohort(n_epochs=60).items()}
+    narrow = store_epochset(store, seven, 64.0, FRONTAL_8[:7], "seven-channels")
+    from rlihf_cli.eeg import decoder as decoder_stage
+    partial = decoder_stage.run(decoder_stage.DecoderConfig(max_epochs=1, patience=1, batch_size=32, subjects=("1",)), epochs, store, threads=1)
+    base = ["train", "--store", store.root, "--steps", "200", "--eval-every", "100", "--quiet"]
+    cases = [
+        (["--reward", "rlihf", "--subject", "9", "--decoder", decoder.key], "no subject '9'"),
+        (["--reward", "rlihf", "--subject", "2", "--decoder", partial.key], "its folds"),
+        (["--reward", "rlihf", "--subject", "2", "--decoder", decoder.key, "--epochs", narrow.key], "7 channels"),
+        (["--reward", "rlihf", "--subject", "2", "--w-hf", "11"], "--w-hf"),
+        (["--reward", "dense", "--steps", "50"], "below --eval-every"),
+        (["--reward", "rlihf"], "--subject"),
+        (["--reward", "sparse", "--subject", "2"], "only used with --reward rlihf"),
+        (["--reward", "dense", "--net-arch", "big"], "--net-arch"),
+        (["--reward", "rlihf", "--subject", "2", "--feedback", "psychic"], "--feedback"),
+    ]
+    for args, fragment in cases:
+        code, out, err = cli(*base, *args)
+        assert code == 2, (args, err)
+        assert fragment in err, (fragment, err)
+        assert out == ""
+    assert store.manifests("policy") == [] and other.manifests() == []
