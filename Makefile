@@ -9,6 +9,9 @@ DATA ?= data
 STORE ?= artifacts
 # The demo's small budget (the thesis protocol uses the defaults: up to 30 epochs per fold).
 DEMO_DECODER_EPOCHS ?= 3
+# ... and a few thousand SAC steps per reward (the thesis protocol: 150000, checkpoints every 10000).
+DEMO_TRAIN_STEPS ?= 2000
+DEMO_EVAL_EVERY ?= 1000
 export RLIHF_STORE := $(STORE)
 
 .PHONY: install test demo bench clean
@@ -29,12 +32,17 @@ demo: $(STAMP)
 	$(BIN)/rlihf synth-eeg $(DATA)/synthetic
 	$(BIN)/rlihf preprocess $(DATA)/synthetic
 	$(BIN)/rlihf pretrain-decoder --max-epochs $(DEMO_DECODER_EPOCHS)
+	$(BIN)/rlihf rollout --policy expert --episodes 2
+	$(BIN)/rlihf train --reward sparse --steps $(DEMO_TRAIN_STEPS) --eval-every $(DEMO_EVAL_EVERY)
+	$(BIN)/rlihf train --reward dense --steps $(DEMO_TRAIN_STEPS) --eval-every $(DEMO_EVAL_EVERY)
+	$(BIN)/rlihf train --reward rlihf --subject 1 --steps $(DEMO_TRAIN_STEPS) --eval-every $(DEMO_EVAL_EVERY)
 	$(BIN)/rlihf ls
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_preprocess.py
 	$(BIN)/python benchmarks/bench_decoder.py
 	$(BIN)/python benchmarks/bench_env.py
+	$(BIN)/python benchmarks/bench_train.py
 
 clean:
 	rm -rf $(VENV) .pytest_cache build src/*.egg-info

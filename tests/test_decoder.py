@@ -181,3 +181,26 @@ def test_parallel_folds_match_sequential(tmp_path):
         decoder = stage.run(config, store_epochset(store, cohort, 64.0, FRONTAL_8), store, threads=threads, folds_parallel=parallel)
         results.append((decoder.directory / Decoder.METRICS).read_bytes())
     assert results[0] == results[1]
+
+
+@pytest.mark.parametrize("n_channels, n_times, kernel", [(32, 512, 128), (8, 64, 32), (5, 96, 15)])
+def test_spatial_first_evaluation_equals_the_forward_pass(n_channels, n_times, kernel):
+    """eval_logits reorders the linear first block; it must give the same logits as forward."""
+    torch.manual_seed(0)
+    model = EEGNet(EEGNetShape(n_channels=n_channels, n_times=n_times, kernel_length=kernel))
+    with torch.no_grad():  # non-trivial batch-norm statistics and affine parameters
+        for bn in (model.bn1, model.bn2, model.bn3):
+            bn.running_mean.uniform_(-0.5, 0.5)
+            bn.running_var.uniform_(0.5, 2.0)
+            bn.weight.uniform_(0.5, 1.5)
+            bn.bias.uniform_(-0.3, 0.3)
+    model.eval()
+    x = torch.randn(4, n_channels, n_times) * 10
+    with torch.no_grad():
+        reference = model(x)
+    fast = model.eval_logits(x)
+    assert torch.allclose(fast, reference, rtol=1e-4, atol=1e-4)
+    assert not torch.allclose(reference[0], reference[1])  # the logits depend on the input
+    model.train()
+    with pytest.raises(RuntimeError, match="eval mode"):
+        model.eval_logits(x)

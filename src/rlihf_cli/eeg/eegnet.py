@@ -70,6 +70,33 @@ class EEGNet(nn.Module):
         """Class logits for ``x`` of shape ``[batch, channels, times]``."""
         return self.classifier(self.features(x))
 
+    @torch.inference_mode()
+    def eval_logits(self, x: torch.Tensor) -> torch.Tensor:
+        """The same logits in eval mode, with the first block evaluated spatial filters first.
+
+        Temporal convolution, the first batch norm (affine in eval mode) and the depthwise
+        spatial convolution are all linear, so each spatial filter ``k`` (of temporal filter
+        ``f = k // D``) gives ``a_f * ((sum_c W[k, c] x_c) * h_f) + b_f * sum_c W[k, c]``:
+        16 temporal convolutions of one mixed signal each instead of 8 over every channel,
+        about 15x fewer operations for 32 channels. Equal to ``forward`` up to float rounding.
+        """
+        if self.training:
+            raise RuntimeError("eval_logits needs the network in eval mode")
+        shape = self.shape
+        weights = self.spatial.weight[:, 0, :, 0]  # [F1*D, C]
+        bn = self.bn1
+        scale = bn.weight / torch.sqrt(bn.running_var + bn.eps)  # a_f
+        shift = bn.bias - bn.running_mean * scale  # b_f
+        owner = torch.arange(shape.F1 * shape.D) // shape.D  # temporal filter of each spatial filter
+        mixed = torch.einsum("kc,bct->bkt", weights, x)  # [B, F1*D, T]
+        kernels = self.temporal[1].weight[:, 0, 0, :][owner].unsqueeze(1)  # [F1*D, 1, L]
+        padded = nn.functional.pad(mixed, ((shape.kernel_length - 1) // 2, shape.kernel_length // 2))
+        y = nn.functional.conv1d(padded, kernels, groups=shape.F1 * shape.D)
+        y = y * scale[owner][None, :, None] + (shift[owner] * weights.sum(dim=1))[None, :, None]
+        x = self.pool1(self.elu(self.bn2(y.unsqueeze(2))))  # dropout is the identity in eval mode
+        x = self.separable_point(self.separable_depth(x))
+        return self.classifier(self.pool2(self.elu(self.bn3(x))).flatten(1))
+
     @torch.no_grad()
     def apply_max_norm(self) -> None:
         """Clip each spatial filter and each classifier unit to its max norm (call after every step)."""
