@@ -278,3 +278,44 @@ class Policy(Artefact):
     @property
     def feedback(self) -> dict[str, Any] | None:
         return json.loads((self.directory / self.FEEDBACK).read_text())
+
+
+class Evaluation(Artefact):
+    """Rollouts of every checkpoint of one policy (or of a reference policy) with the thesis's metrics."""
+
+    kind = "evaluation"
+    schema_version = 1
+    made_by = "evaluate"
+    ROLLOUTS = "rollouts.csv"  # one row per checkpoint step and rollout
+    TRAJECTORIES = "trajectories.npz"  # step_<N>_rollout_<i>_eef [steps + 1, 3] and ..._ideal [k, 3]
+    _INTEGER_COLUMNS = ("step", "rollout", "seed", "steps", "collisions")
+
+    @staticmethod
+    def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
+        """Per checkpoint: success rate and mean +- std of the unified return (for the manifest)."""
+        curve = []
+        for step in sorted({int(r["step"]) for r in rows}):
+            at = [r for r in rows if int(r["step"]) == step]
+            returns = [float(r["return_unified"]) for r in at]
+            curve.append({
+                "step": step,
+                "success_rate": round(float(np.mean([bool(r["success"]) for r in at])), 3),
+                "return_mean": round(float(np.mean(returns)), 3),
+                "return_std": round(float(np.std(returns)), 3),
+            })
+        return {"rollouts": len(rows), "checkpoints": len(curve), "curve": curve}
+
+    def rows(self) -> list[dict[str, Any]]:
+        import csv
+
+        with open(self.directory / self.ROLLOUTS, newline="") as fh:
+            rows = list(csv.DictReader(fh))
+        for row in rows:
+            for name, value in row.items():
+                row[name] = value == "True" if name == "success" else int(value) if name in self._INTEGER_COLUMNS else float(value)
+        return rows
+
+    def trajectory(self, step: int, rollout: int) -> tuple[np.ndarray, np.ndarray]:
+        """The executed end-effector path and the ideal path of one rollout."""
+        with np.load(self.directory / self.TRAJECTORIES) as npz:
+            return npz[f"step_{step}_rollout_{rollout}_eef"], npz[f"step_{step}_rollout_{rollout}_ideal"]

@@ -309,6 +309,47 @@ def train(
     _emit_key(policy.key)
 
 
+@app.command()
+def evaluate(
+    policy: Annotated[Optional[list[str]], typer.Option("--policy", help="Policy key or prefix, or expert / random; repeatable. Default: every policy in the store.")] = None,
+    rollouts: Annotated[int, typer.Option(help="Rollouts per checkpoint (deterministic policy).")] = 5,
+    seed_base: Annotated[int, typer.Option(help="Rollout i starts from seed seed_base + i, apart from training seeds.")] = 1_000_000,
+    store: StoreOption = DEFAULT_ROOT,
+    quiet: QuietOption = False,
+) -> None:
+    """Roll out every checkpoint of each policy under the unified reward -> one Evaluation artefact per policy."""
+    from rlihf_cli.artefacts import Policy
+    from rlihf_cli.rl import evaluate as stage
+
+    s = Store(store)
+    config = stage.EvaluationConfig(rollouts=rollouts, seed_base=seed_base)
+    config.check()
+    names = policy or [m["key"] for m in s.manifests(Policy.kind)]
+    if not names:
+        raise BadInput(f"store '{s.root}' has no policy artefacts; run `rlihf train` first or pass --policy expert.")
+    targets = [n if n in stage.REFERENCE_POLICIES else Policy.resolve(s, n) for n in names]  # resolve all before any work
+    evaluations = []
+    with _progress(quiet, "steps") as progress:
+        for target in targets:
+            if isinstance(target, str):
+                evaluations.append(stage.evaluate_reference(target, s, config, progress=progress))
+            else:
+                evaluations.append(stage.evaluate_policy(target, s, config, progress=progress))
+    if not quiet:
+        table = Table(title=f"evaluations ({rollouts} rollouts per checkpoint, unified reward)")
+        for column in ("evaluation", "policy", "reward", "subj.", "seed", "ckpts", "success", "return"):
+            table.add_column(column, justify="right")
+        table.caption = "success and return (mean ± std) at the last checkpoint; * = reused from the store"
+        for e in evaluations:
+            last = e.summary["curve"][-1]
+            table.add_row(e.key[:8] + ("*" if e.reused else ""), str(e.summary["policy"])[:8], str(e.summary["reward"]),
+                          str(e.summary.get("subject") or "-"), str(e.summary.get("seed", "-")), str(e.summary["checkpoints"]),
+                          f"{last['success_rate']:.2f}", f"{last['return_mean']:.2f} ± {last['return_std']:.2f}")
+        err.print(table)
+    for e in evaluations:
+        _emit_key(e.key)
+
+
 # -- the artefact store -----------------------------------------------------------------------
 
 

@@ -17,7 +17,7 @@ import numpy as np
 
 from rlihf_cli.sim.path import IdealPath, PathConfig, clearances, ideal_path
 from rlihf_cli.sim.rewards import REWARD_MODES, RewardConfig, task_rewards
-from rlihf_cli.sim.scene import TABLE_TOP, SceneConfig, geoms_bounds, make_task, obstacle_boxes
+from rlihf_cli.sim.scene import TABLE_TOP, ObstaclePlacement, SceneConfig, geoms_bounds, make_task, obstacle_boxes
 
 ENV_ID = "rlihf/ClutteredPickPlace-v0"
 _ROBOT, _OTHER = -1, -2
@@ -35,6 +35,18 @@ class TaskConfig:
 
     def to_dict(self) -> dict:
         return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "TaskConfig":
+        """The config back from its JSON form (as recorded in an artefact's manifest)."""
+        scene = dict(data["scene"])
+        scene["obstacles"] = tuple(ObstaclePlacement(**o) for o in scene["obstacles"])
+        for name in ("can_xy", "goal_xy"):
+            scene[name] = tuple(scene[name])
+        return cls(
+            scene=SceneConfig(**scene), path=PathConfig(**data["path"]), rewards=RewardConfig(**data["rewards"]),
+            rest_tolerance=data["rest_tolerance"],
+        )
 
 
 @dataclass(frozen=True)

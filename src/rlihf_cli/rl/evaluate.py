@@ -1,0 +1,113 @@
+"""`rlihf evaluate`: roll out every checkpoint of a policy under the unified reward.
+
+Each checkpoint gets ``rollouts`` episodes with the deterministic policy, in an evaluation
+environment whose seeds lie apart from any training seed; the scripted expert and random
+actions are evaluated the same way as reference rows. Per rollout the stage records the
+thesis's metrics and the end-effector trajectory, so that the report (and anyone else) can
+recompute them.
+"""
+
+from __future__ import annotations
+
+import csv
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from rlihf_cli.artefacts import Evaluation, Policy
+from rlihf_cli.errors import BadInput
+from rlihf_cli.progress import Progress, Silent
+from rlihf_cli.sim.env import TaskConfig, make_env
+from rlihf_cli.sim.observer import ObserverConfig
+from rlihf_cli.sim.rollout import POLICIES, Episode, rollout
+from rlihf_cli.store import Store
+
+REFERENCE_POLICIES = tuple(POLICIES)  # expert, random
+
+ROLLOUT_COLUMNS = (
+    "step", "rollout", "seed", "steps", "success", "return_unified", "path_efficiency", "path_deviation",
+    "collisions", "min_clearance", "error_fraction",
+)
+
+
+@dataclass(frozen=True)
+class EvaluationConfig:
+    rollouts: int = 5
+    """Episodes per checkpoint."""
+    seed_base: int = 1_000_000
+    """Evaluation episode i of every checkpoint starts from seed seed_base + i (training seeds are small)."""
+
+    def check(self) -> None:
+        if self.rollouts < 1:
+            raise BadInput(f"--rollouts must be at least 1, not {self.rollouts}.")
+
+
+def sb3_policy(model):
+    """A rollout policy factory for a trained SB3 model (deterministic actions)."""
+    return lambda env, seed: (lambda observation: model.predict(observation, deterministic=True)[0])
+
+
+def _row(step: int, index: int, episode: Episode) -> dict:
+    summary = episode.summary()
+    return {"step": step, "rollout": index, **{c: summary[c] for c in ROLLOUT_COLUMNS if c in summary}}
+
+
+def _evaluate(targets: list[tuple[int, object]], task: TaskConfig, config: EvaluationConfig, observer: ObserverConfig,
+              progress: Progress, label: str, staging: Path) -> dict:
+    """Roll out each (step, policy factory) ``rollouts`` times; write rollouts.csv and trajectories.npz."""
+    env = make_env(task)
+    horizon = task.scene.horizon
+    progress.start(f"evaluate {label}", len(targets) * config.rollouts * horizon, unit="steps")
+    rows, trajectories = [], {}
+    try:
+        for step, factory in targets:
+            for i in range(config.rollouts):
+                episode = rollout(env, factory, config.seed_base + i, observer, progress)
+                progress.advance(horizon - episode.steps)
+                rows.append(_row(step, i, episode))
+                trajectories[f"step_{step}_rollout_{i}_eef"] = episode.eef.astype(np.float32)
+                trajectories[f"step_{step}_rollout_{i}_ideal"] = episode.ideal.astype(np.float32)
+    finally:
+        env.close()
+    with open(staging / Evaluation.ROLLOUTS, "w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=ROLLOUT_COLUMNS)
+        writer.writeheader()
+        writer.writerows(rows)
+    np.savez_compressed(staging / Evaluation.TRAJECTORIES, **trajectories)
+    return Evaluation.summarise(rows)
+
+
+def evaluate_policy(policy: Policy, store: Store, config: EvaluationConfig, progress: Progress | None = None) -> Evaluation:
+    """Every checkpoint of a trained policy -> an Evaluation artefact (a cache hit if done before)."""
+    progress = progress or Silent()
+    config.check()
+    task = TaskConfig.from_dict(policy.config["task"])
+    observer = ObserverConfig(**policy.config["observer"])
+
+    def build(staging: Path, work: Path) -> dict:
+        targets = [(step, sb3_policy(policy.load_model(path))) for step, path in policy.checkpoints()]
+        return _evaluate(targets, task, config, observer, progress, f"policy {policy.key[:12]}", staging) | {
+            "policy": policy.key, "reward": policy.config["reward"], "subject": policy.config.get("subject"),
+            "seed": policy.config["seed"], "w_hf": policy.config.get("w_hf"),
+        }
+
+    directory, reused = store.produce(Evaluation.kind, Evaluation.schema_version, asdict(config), {"policy": policy.key}, build)
+    return Evaluation.load(directory, reused)
+
+
+def evaluate_reference(name: str, store: Store, config: EvaluationConfig, task: TaskConfig | None = None,
+                       progress: Progress | None = None) -> Evaluation:
+    """The scripted expert or random actions, evaluated like a policy with one checkpoint at step 0."""
+    progress = progress or Silent()
+    config.check()
+    if name not in REFERENCE_POLICIES:
+        raise BadInput(f"--policy {name!r} is neither an artefact key nor one of {', '.join(REFERENCE_POLICIES)}.")
+    task = task or TaskConfig()
+
+    def build(staging: Path, work: Path) -> dict:
+        return _evaluate([(0, POLICIES[name])], task, config, ObserverConfig(), progress, name, staging) | {"policy": name, "reward": name}
+
+    key_config = asdict(config) | {"reference": name, "task": task.to_dict()}
+    directory, reused = store.produce(Evaluation.kind, Evaluation.schema_version, key_config, {}, build)
+    return Evaluation.load(directory, reused)

@@ -1,0 +1,70 @@
+"""`rlihf evaluate`: checkpoint rollouts, stored trajectories, reference policies, cache hits, bad input."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from rlihf_cli.artefacts import Evaluation
+from rlihf_cli.rl.evaluate import EvaluationConfig, evaluate_policy, evaluate_reference
+from rlihf_cli.rl.train import SACSettings, TrainConfig, run
+from rlihf_cli.sim import metrics
+from rlihf_cli.sim.env import TaskConfig
+from rlihf_cli.sim.scene import SceneConfig
+from rlihf_cli.store import Store
+
+SHORT_TASK = TaskConfig(scene=SceneConfig(horizon=60))
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    store = Store(tmp_path_factory.mktemp("store"))
+    config = TrainConfig(reward="dense", steps=200, eval_every=100, task=SHORT_TASK,
+                         sac=SACSettings(learning_starts=50, batch_size=32, net_arch=(32, 32)))
+    return store, run(config, store)
+
+
+def test_every_checkpoint_is_rolled_out_and_its_metrics_match_the_trajectories(trained):
+    store, policy = trained
+    evaluation = evaluate_policy(policy, store, EvaluationConfig(rollouts=2))
+    rows = evaluation.rows()
+    assert [(r["step"], r["rollout"], r["seed"]) for r in rows] == [(100, 0, 1_000_000), (100, 1, 1_000_001), (200, 0, 1_000_000), (200, 1, 1_000_001)]
+    assert all(r["steps"] == 60 and not r["success"] for r in rows)
+    for r in rows:
+        eef, ideal = evaluation.trajectory(r["step"], r["rollout"])
+        assert eef.shape == (61, 3)
+        assert r["path_deviation"] == pytest.approx(metrics.path_deviation(eef, ideal), rel=1e-5)
+        assert r["path_efficiency"] == pytest.approx(metrics.path_efficiency(eef, ideal), rel=1e-5)
+    curve = evaluation.summary["curve"]
+    assert [c["step"] for c in curve] == [100, 200]
+    assert curve[0]["return_mean"] == pytest.approx(np.mean([r["return_unified"] for r in rows[:2]]), abs=1e-3)
+    assert evaluation.manifest["inputs"] == {"policy": policy.key}
+    again = evaluate_policy(policy, store, EvaluationConfig(rollouts=2))
+    assert again.reused and again.key == evaluation.key
+    assert evaluate_policy(policy, store, EvaluationConfig(rollouts=1)).key != evaluation.key
+
+
+def test_the_expert_reference_succeeds_and_random_does_not(tmp_path):
+    store = Store(tmp_path / "store")
+    expert = evaluate_reference("expert", store, EvaluationConfig(rollouts=2))
+    assert [r["step"] for r in expert.rows()] == [0, 0] and all(r["success"] for r in expert.rows())
+    assert expert.summary["curve"][0]["return_mean"] > 15
+    random = evaluate_reference("random", store, EvaluationConfig(rollouts=1), task=SHORT_TASK)
+    assert not random.rows()[0]["success"]
+    assert {m["key"] for m in store.manifests(Evaluation.kind)} == {expert.key, random.key}
+
+
+def test_evaluate_command_prints_one_key_per_policy_and_refuses_bad_input(trained, cli, tmp_path):
+    store, policy = trained
+    code, out, _ = cli("evaluate", "--store", store.root, "--rollouts", "2", "--quiet")
+    assert code == 0 and out.split() == [evaluate_policy(policy, store, EvaluationConfig(rollouts=2)).key]
+    empty = tmp_path / "empty"
+    for args, fragment in [
+        (("--store", store.root, "--rollouts", "0"), "--rollouts"),
+        (("--store", store.root, "--policy", "ffffffff"), "ffffffff"),
+        (("--store", empty), "no policy artefacts"),
+        (("--store", store.root, "--policy", "oracle"), "oracle"),
+    ]:
+        code, out, err = cli("evaluate", *args, "--quiet")
+        assert code == 2 and fragment in err and out == "", (args, err)
+    assert not empty.exists() or Store(empty).manifests() == []
