@@ -12,9 +12,17 @@ DEMO_DECODER_EPOCHS ?= 3
 # ... and a few thousand SAC steps per reward (the thesis protocol: 150000, checkpoints every 10000).
 DEMO_TRAIN_STEPS ?= 2000
 DEMO_EVAL_EVERY ?= 1000
+DEMO_SUBJECTS ?= 1 2 3
+DEMO_ROLLOUTS ?= 2
+# The demo keeps its own store, so that its small-budget runs never mix with the protocol's in one report.
+DEMO_STORE ?= artifacts-demo
+# The thesis protocol (make reproduce): every subject, 5 seeds, three feedback weights.
+SUBJECTS ?= 1 2 3 4 5 6 7 8 9 10 11 12
+SEEDS ?= 0 1 2 3 4
+WEIGHTS ?= 0.1 0.4 0.7
 export RLIHF_STORE := $(STORE)
 
-.PHONY: install test demo bench clean
+.PHONY: install test demo reproduce bench clean
 
 install: $(STAMP)
 
@@ -27,7 +35,8 @@ $(STAMP): pyproject.toml Makefile
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
 
-# The main job on the built-in synthetic cohort (grows with each pipeline stage).
+# The main job: the whole pipeline on the built-in synthetic cohort at a small budget (the report says so).
+demo: export RLIHF_STORE := $(DEMO_STORE)
 demo: $(STAMP)
 	$(BIN)/rlihf synth-eeg $(DATA)/synthetic
 	$(BIN)/rlihf preprocess $(DATA)/synthetic
@@ -35,8 +44,29 @@ demo: $(STAMP)
 	$(BIN)/rlihf rollout --policy expert --episodes 2
 	$(BIN)/rlihf train --reward sparse --steps $(DEMO_TRAIN_STEPS) --eval-every $(DEMO_EVAL_EVERY)
 	$(BIN)/rlihf train --reward dense --steps $(DEMO_TRAIN_STEPS) --eval-every $(DEMO_EVAL_EVERY)
-	$(BIN)/rlihf train --reward rlihf --subject 1 --steps $(DEMO_TRAIN_STEPS) --eval-every $(DEMO_EVAL_EVERY)
-	$(BIN)/rlihf ls
+	for s in $(DEMO_SUBJECTS); do $(BIN)/rlihf train --reward rlihf --subject $$s --steps $(DEMO_TRAIN_STEPS) --eval-every $(DEMO_EVAL_EVERY) || exit 1; done
+	$(BIN)/rlihf evaluate --rollouts $(DEMO_ROLLOUTS)
+	$(BIN)/rlihf evaluate --rollouts $(DEMO_ROLLOUTS) --policy expert --policy random
+	$(BIN)/rlihf report --out report/demo
+	@echo "report: $(CURDIR)/report/demo/report.html"
+
+# The thesis protocol: 12 subjects x 5 seeds, sparse, dense and RLIHF at three weights, 150k steps each.
+# Restartable: finished runs are cache hits in the store, an interrupted run resumes from its checkpoint.
+reproduce: $(STAMP)
+	$(BIN)/rlihf synth-eeg $(DATA)/synthetic
+	$(BIN)/rlihf preprocess $(DATA)/synthetic
+	$(BIN)/rlihf pretrain-decoder
+	for seed in $(SEEDS); do \
+	  $(BIN)/rlihf train --reward sparse --seed $$seed || exit 1; \
+	  $(BIN)/rlihf train --reward dense --seed $$seed || exit 1; \
+	  for s in $(SUBJECTS); do for w in $(WEIGHTS); do \
+	    $(BIN)/rlihf train --reward rlihf --subject $$s --seed $$seed --w-hf $$w || exit 1; \
+	  done; done; \
+	done
+	$(BIN)/rlihf evaluate
+	$(BIN)/rlihf evaluate --policy expert --policy random
+	$(BIN)/rlihf report --out report/thesis
+	@echo "report: $(CURDIR)/report/thesis/report.html"
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_preprocess.py

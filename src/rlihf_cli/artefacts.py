@@ -319,3 +319,18 @@ class Evaluation(Artefact):
         """The executed end-effector path and the ideal path of one rollout."""
         with np.load(self.directory / self.TRAJECTORIES) as npz:
             return npz[f"step_{step}_rollout_{rollout}_eef"], npz[f"step_{step}_rollout_{rollout}_ideal"]
+
+
+class Report(Artefact):
+    """The thesis's table, statistics and figures for the evaluations it was built from."""
+
+    kind = "report"
+    schema_version = 1
+    made_by = "report"
+    MARKDOWN = "report.md"
+    HTML = "report.html"  # self-contained: figures embedded
+    TABLE = "phase_table.csv"
+    TESTS = "comparisons.csv"
+
+    def files(self) -> list[str]:
+        return sorted(self.manifest["files"])

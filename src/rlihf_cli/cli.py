@@ -350,6 +350,27 @@ def evaluate(
         _emit_key(e.key)
 
 
+@app.command()
+def report(
+    evaluations: Annotated[Optional[list[str]], typer.Option("--evaluations", help="Evaluation keys or prefixes, repeatable; default: every evaluation in the store.")] = None,
+    out: Annotated[Path, typer.Option(help="Directory that receives a copy of the report.")] = Path("report"),
+    store: StoreOption = DEFAULT_ROOT,
+    quiet: QuietOption = False,
+) -> None:
+    """Phase table, statistics and figures from the evaluations -> Report artefact (also copied to --out)."""
+    from rlihf_cli.report import build as stage
+
+    s = Store(store)
+    result = stage.run(s, evaluations, out)
+    if not quiet:
+        summary = result.summary
+        err.print(f"report {result.key[:12]}" + (" (reused)" if result.reused else "") +
+                  f": {summary['runs']} runs, {summary['references']} references; conditions {', '.join(summary['conditions'])}"
+                  + (f"; missing {', '.join(summary['missing'])}" if summary["missing"] else "") + f" -> {out / 'report.html'}",
+                  markup=False, highlight=False, soft_wrap=True)
+    _emit_key(result.key)
+
+
 # -- the artefact store -----------------------------------------------------------------------
 
 

@@ -1,0 +1,86 @@
+"""`rlihf report` from a tiny smoke pipeline: files, figures, keys, numbers that agree with the evaluations."""
+
+from __future__ import annotations
+
+import csv
+
+import pytest
+
+from conftest import FRONTAL_8, store_epochset, strong_errp_cohort
+from rlihf_cli.report.stats import phases_for, run_phase_values
+from rlihf_cli.rl.evaluate import EvaluationConfig, evaluate_policy, evaluate_reference
+from rlihf_cli.rl.train import SACSettings, TrainConfig, run as train
+from rlihf_cli.sim.env import TaskConfig
+from rlihf_cli.sim.scene import SceneConfig
+from rlihf_cli.store import Store
+
+SHORT_TASK = TaskConfig(scene=SceneConfig(horizon=60))
+TINY_SAC = SACSettings(learning_starts=50, batch_size=32, net_arch=(32, 32))
+
+
+@pytest.fixture(scope="module")
+def smoke(tmp_path_factory):
+    """sparse, dense and RLIHF runs of 240 steps (subject 2), each evaluated with one rollout per checkpoint."""
+    from rlihf_cli.eeg import decoder as decoder_stage
+
+    store = Store(tmp_path_factory.mktemp("store"))
+    epochs = store_epochset(store, strong_errp_cohort(n_epochs=60), 64.0, FRONTAL_8, "report")
+    decoder = decoder_stage.run(decoder_stage.DecoderConfig(max_epochs=1, patience=1, batch_size=32), epochs, store, threads=1)
+    evaluations = {}
+    for reward in ("sparse", "dense", "rlihf"):
+        config = TrainConfig(reward=reward, subject="2" if reward == "rlihf" else None, steps=240, eval_every=80, sac=TINY_SAC, task=SHORT_TASK)
+        policy = train(config, store, epochs, decoder)
+        evaluations[reward] = evaluate_policy(policy, store, EvaluationConfig(rollouts=1))
+    evaluations["random"] = evaluate_reference("random", store, EvaluationConfig(rollouts=1), task=SHORT_TASK)
+    return store, evaluations
+
+
+def test_report_holds_the_table_every_figure_and_the_keys(smoke, cli, tmp_path):
+    store, evaluations = smoke
+    out = tmp_path / "report"
+    code, stdout, _ = cli("report", "--store", store.root, "--out", out, "--quiet")
+    assert code == 0 and len(stdout.split()) == 1
+    names = {p.name for p in out.iterdir()}
+    assert {"report.md", "report.html", "phase_table.csv", "comparisons.csv", "fig4_return_per_subject.png",
+            "fig5_decoder_accuracy.png", "fig6_feedback_weight.png"} <= names
+    markdown = (out / "report.md").read_text()
+    assert "| phase | method | success rate | path efficiency | path deviation (m) |" in markdown
+    assert "below the thesis protocol of 150000 steps" in markdown
+    for evaluation in evaluations.values():
+        assert evaluation.key[:12] in markdown
+    html = (out / "report.html").read_text()
+    assert html.count("data:image/png;base64,") == 3
+    from matplotlib.image import imread
+
+    for figure in ("fig4_return_per_subject.png", "fig5_decoder_accuracy.png", "fig6_feedback_weight.png"):
+        data = (out / figure).read_bytes()
+        assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
+        assert imread(out / figure)[..., :3].std() > 0.05  # not a blank canvas
+
+
+def test_table_numbers_agree_with_the_evaluation_artefacts(smoke, tmp_path):
+    from rlihf_cli.report.build import run as build_report
+
+    store, evaluations = smoke
+    report = build_report(store, out=tmp_path / "r")
+    phases = phases_for(240)
+    with open(report.directory / report.TABLE, newline="") as fh:
+        rows = {(r["phase"], r["method"]): r for r in csv.DictReader(fh)}
+    for reward, method in (("dense", "RL dense"), ("sparse", "RL sparse"), ("rlihf", "RLIHF (w_hf = 0.1)")):
+        expected = run_phase_values(evaluations[reward].rows(), "path_deviation", phases)
+        for phase, value in expected.items():
+            row = rows[(phase, method)]
+            assert float(row["path_deviation_mean"]) == pytest.approx(value) and row["path_deviation_n"] == "1"
+    with open(report.directory / report.TESTS, newline="") as fh:
+        tests = list(csv.reader(fh))[1:]
+    assert tests and all("too few runs" in row[-1] for row in tests)  # one run per condition: no test claimed
+
+
+def test_report_on_partial_results_lists_what_is_missing(tmp_path, cli):
+    store = Store(tmp_path / "store")
+    evaluate_reference("random", store, EvaluationConfig(rollouts=1), task=SHORT_TASK)
+    code, _, err = cli("report", "--store", store.root, "--out", tmp_path / "out")
+    assert code == 0 and "missing RL sparse, RL dense, RLIHF (w_hf = 0.1)" in err
+    assert "missing" in (tmp_path / "out" / "report.md").read_text()
+    code, out, err = cli("report", "--store", tmp_path / "empty", "--quiet")
+    assert code == 2 and "no evaluations" in err and out == ""
