@@ -66,10 +66,16 @@ def timed_after_learning_starts():
     return marks, on_step
 
 
+CHECKPOINT_COSTS: list[float] = []
+
+
 def rlihf_train(reward: str, steps: int, root: Path, epochs=None, decoder=None) -> float:
+    """Steps/s from learning start to the last step; the one checkpoint (written after the last
+    step's mark) is timed apart and reported amortised over the real interval of 10k steps."""
     marks, on_step = timed_after_learning_starts()
     config = TrainConfig(reward=reward, subject="1" if reward == "rlihf" else None, steps=steps, eval_every=steps)
-    run(config, Store(root), epochs, decoder, threads=1, on_step=on_step)
+    policy = run(config, Store(root), epochs, decoder, threads=1, on_step=on_step)
+    CHECKPOINT_COSTS.append(policy.summary["checkpoint_time_s"])
     return (marks["steps"] - LEARNING_STARTS) / (marks["end"] - marks["start"])
 
 
@@ -113,6 +119,7 @@ def main() -> None:
         "steps_measured_per_run": args.steps - LEARNING_STARTS,
         "sparse_vs_bare": statistics.median(r["sparse_vs_bare"] for r in rounds),
         "rlihf_vs_sparse": statistics.median(r["rlihf_vs_sparse"] for r in rounds),
+        "checkpoint_s_median": statistics.median(CHECKPOINT_COSTS),
         "projected_150k_run_min": {k: round(150_000 / statistics.median(r[k] for r in rounds) / 60, 1) for k in ("bare_sb3", "sparse", "rlihf")},
     }
     out = HERE / "results" / "train.json"
@@ -120,6 +127,7 @@ def main() -> None:
     out.write_text(json.dumps(result, indent=2) + "\n")
     print(
         f"sparse / bare SB3: {result['sparse_vs_bare']:.3f}; rlihf (streaming) / sparse: {result['rlihf_vs_sparse']:.3f}; "
+        f"checkpoint (policy + replay buffer) {result['checkpoint_s_median']:.2f} s each, once per 10k steps; "
         f"projected 150k-step run: {result['projected_150k_run_min']} min -> {out}",
         file=sys.stderr,
     )

@@ -11,6 +11,7 @@ import pytest
 from rlihf_cli.sim import metrics
 from rlihf_cli.sim.env import ENV_ID, TaskConfig, make_env, register
 from rlihf_cli.sim.path import PathConfig
+from rlihf_cli.sim.rewards import RewardConfig
 from rlihf_cli.sim.rollout import POLICIES, rollout
 from rlihf_cli.sim.scene import TABLE_TOP, SceneConfig
 
@@ -150,7 +151,7 @@ def test_driving_into_the_cereal_box_is_a_collision(env):
             hits.append((info, judge(previous, task.state)))
     assert hits, "the gripper never touched the cereal box"
     info, judgement = hits[0]
-    assert info["rewards"]["sparse"] == -1.0 and info["in_contact"]
+    assert info["rewards"]["sparse"] == -RewardConfig().collision_penalty and info["in_contact"]
     assert not any(info["contact"][name] for name in ("lemon", "bottle", "bread"))
     assert judgement.reason == "collision"
     assert info["clearance"]["cereal"] < 0.02  # touching: no clearance left (up to the rod model of the gripper)

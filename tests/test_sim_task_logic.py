@@ -129,14 +129,14 @@ def test_success_bonus_is_paid_once_per_episode():
 def test_dense_matches_its_formula_and_grows_along_the_path():
     can = np.array([0.0, 0.0, 0.0])
     reach = state([0, 0, 0.5], can=can)
-    assert shaping(reach, PATH, REWARDS) == pytest.approx(0.3 * (1 - math.tanh(5 * 0.5)) * 1.0)
+    assert shaping(reach, PATH, REWARDS) == pytest.approx(0.3 * (1 - math.tanh(2 * 0.5)) * 1.0)
     carried = [state([x, 0, 1.0], grasped=True) for x in np.linspace(0, 1, 6)]
     values = [dense_reward(s, PATH, REWARDS) for s in carried]
     assert np.all(np.diff(values) > 0)
     assert values[0] == pytest.approx(0.4 + 0.6 * (1 / 2)) and values[-1] == pytest.approx(1.0)
     off = state([0.5, 0.05, 1.0], grasped=True)
     assert shaping(off, PATH, REWARDS) == pytest.approx(0.4 + 0.6 * 0.75 * (0.5 + 0.5 * math.exp(-1)))
-    assert dense_reward(state([0.5, 0, 1.0], grasped=True, contact=True), PATH, REWARDS) == pytest.approx(0.4 + 0.6 * 0.75 - 1)
+    assert dense_reward(state([0.5, 0, 1.0], grasped=True, contact=True), PATH, REWARDS) == pytest.approx(0.4 + 0.6 * 0.75 - REWARDS.collision_penalty)
 
 
 def test_unified_rewards_progress_on_the_path_only():

@@ -221,7 +221,7 @@ class Run:
         self.episodes = [dict(r) for r in read_episode_log(self.log_path)]
         self.tally = FeedbackTally()
         self.wall_time = 0.0
-
+        self.checkpoint_time = 0.0  # seconds spent writing checkpoints in this process
     @property
     def resumed_from(self) -> int:
         return int(self.state["step"]) if self.state else 0
@@ -295,10 +295,12 @@ class Run:
                     self.steps = []
                     progress.describe(f"SAC {config.reward} | episode {row['episode']}: return {row['return']:.1f}, success {row['success']}")
                 progress.advance()
-                if step % config.eval_every == 0 or step == config.steps:
-                    run.checkpoint(self.model, step, started)
                 if on_step is not None:
                     on_step(step)
+                if step % config.eval_every == 0 or step == config.steps:
+                    tick = time.perf_counter()
+                    run.checkpoint(self.model, step, started)
+                    run.checkpoint_time += time.perf_counter() - tick
                 return True
 
         model.learn(remaining, callback=Callback(), reset_num_timesteps=not self.resumed_from, tb_log_name=f"sac_{config.reward}")
@@ -325,6 +327,7 @@ class Run:
             "last_10_success_rate": round(float(np.mean([str(r["success"]) == "True" for r in last])), 3) if last else None,
             "train_wall_time_s": round(self.wall_time, 1),
             "steps_per_s": round(self.config.steps / self.wall_time, 1) if self.wall_time else None,
+            "checkpoint_time_s": round(self.checkpoint_time, 2),
             "threads": self.threads,
             "online_accuracy": feedback["online_accuracy"] if feedback else None,
         }
