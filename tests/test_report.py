@@ -42,17 +42,17 @@ def test_report_holds_the_table_every_figure_and_the_keys(smoke, cli, tmp_path):
     assert code == 0 and len(stdout.split()) == 1
     names = {p.name for p in out.iterdir()}
     assert {"report.md", "report.html", "phase_table.csv", "comparisons.csv", "fig4_return_per_subject.png",
-            "fig5_decoder_accuracy.png", "fig6_feedback_weight.png"} <= names
+            "fig5_decoder_accuracy.png", "fig6_feedback_weight.png", "fig7_trajectories.png"} <= names
     markdown = (out / "report.md").read_text()
     assert "| phase | method | success rate | path efficiency | path deviation (m) |" in markdown
     assert "below the thesis protocol of 150000 steps" in markdown
     for evaluation in evaluations.values():
         assert evaluation.key[:12] in markdown
     html = (out / "report.html").read_text()
-    assert html.count("data:image/png;base64,") == 3
+    assert html.count("data:image/png;base64,") == 4
     from matplotlib.image import imread
 
-    for figure in ("fig4_return_per_subject.png", "fig5_decoder_accuracy.png", "fig6_feedback_weight.png"):
+    for figure in ("fig4_return_per_subject.png", "fig5_decoder_accuracy.png", "fig6_feedback_weight.png", "fig7_trajectories.png"):
         data = (out / figure).read_bytes()
         assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
         assert imread(out / figure)[..., :3].std() > 0.05  # not a blank canvas

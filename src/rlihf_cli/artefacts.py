@@ -325,7 +325,7 @@ class Report(Artefact):
     """The thesis's table, statistics and figures for the evaluations it was built from."""
 
     kind = "report"
-    schema_version = 1
+    schema_version = 2  # 2: the top-view trajectory figure
     made_by = "report"
     MARKDOWN = "report.md"
     HTML = "report.html"  # self-contained: figures embedded
