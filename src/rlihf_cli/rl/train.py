@@ -293,7 +293,8 @@ class Run:
                     row = _episode_row(len(run.episodes) + 1, step, self.steps)
                     run.episodes.append(row)
                     self.steps = []
-                    progress.describe(f"SAC {config.reward} | episode {row['episode']}: return {row['return']:.1f}, success {row['success']}")
+                    outcome = "success" if row["success"] else "no success"
+                    progress.describe(f"SAC {config.reward} ep {row['episode']}: {row['return']:.1f}, {outcome}")
                 progress.advance()
                 if on_step is not None:
                     on_step(step)

@@ -1,0 +1,1 @@
+"""The report stage: the phase table, statistics and figures."""
