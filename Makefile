@@ -10,8 +10,8 @@ STORE ?= artifacts
 # The demo's small budget (the thesis protocol uses the defaults: up to 30 epochs per fold).
 DEMO_DECODER_EPOCHS ?= 3
 # ... and a few thousand SAC steps per reward (the thesis protocol: 150000, checkpoints every 10000).
-DEMO_TRAIN_STEPS ?= 2000
-DEMO_EVAL_EVERY ?= 1000
+DEMO_TRAIN_STEPS ?= 1500
+DEMO_EVAL_EVERY ?= 500
 DEMO_SUBJECTS ?= 1 2 3
 DEMO_ROLLOUTS ?= 2
 # The demo keeps its own store, so that its small-budget runs never mix with the protocol's in one report.

@@ -50,7 +50,7 @@ def _html_table(header: list[str], rows: list[list[str]]) -> str:
 
 
 def build(store: Store, evaluation_keys: list[str] | None, staging: Path) -> dict:
-    runs = collect_runs(store, evaluation_keys)
+    runs = sorted(collect_runs(store, evaluation_keys), key=lambda r: (r.is_reference, r.condition, str(r.subject), r.seed or 0))
     if not runs:
         raise BadInput(f"store '{store.root}' has no evaluations; run `rlihf evaluate` first.")
     trained = [r for r in runs if not r.is_reference]
