@@ -11,7 +11,6 @@ on the default cohort (12 folds), skipped with --no-loso.
 from __future__ import annotations
 
 import argparse
-import json
 import subprocess
 import sys
 import tempfile
@@ -24,6 +23,8 @@ import torch
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 sys.path.insert(0, str(ROOT / "src"))
+
+import result_files  # noqa: E402  (benchmarks/result_files.py, beside this script)
 
 from rlihf_cli.artefacts import EpochSet  # noqa: E402
 from rlihf_cli.eeg.decoder import DecoderConfig, FoldDecoder, class_weights, keep_freed_memory, load_cohort  # noqa: E402
@@ -106,9 +107,7 @@ def main() -> None:
             subprocess.run([*rlihf, "pretrain-decoder", "--store", tmp, "--threads", str(args.threads), "--folds-parallel", "2", "-q"], check=True, stdout=subprocess.DEVNULL)
             result["loso_12_folds_s"] = time.perf_counter() - start
 
-    out = HERE / "results" / "decoder.json"
-    out.parent.mkdir(exist_ok=True)
-    out.write_text(json.dumps(result, indent=2) + "\n")
+    result_files.save("decoder", result)
     print(
         f"decoder: training {result['train_samples_per_s']:.0f} samples/s with {args.threads} threads vs "
         f"{result['train_samples_per_s_torch_default']:.0f} with torch defaults ({DEFAULT_THREADS} threads), ratio {result['train_ratio']:.2f}, "

@@ -13,7 +13,6 @@ median ratio of paired blocks (target >= 0.85) and reset times.
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
 import sys
 import time
@@ -23,6 +22,8 @@ import numpy as np
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent / "src"))
+
+import result_files  # noqa: E402  (benchmarks/result_files.py, beside this script)
 
 from rlihf_cli.sim.env import make_env  # noqa: E402
 from rlihf_cli.sim.robosuite_quiet import robosuite  # noqa: E402
@@ -89,9 +90,7 @@ def main() -> None:
         "lift_reset_s_soft": reset_seconds(lift_soft.reset),
         "steps_per_block": args.steps,
     }
-    out = HERE / "results" / "env.json"
-    out.parent.mkdir(exist_ok=True)
-    out.write_text(json.dumps(result, indent=2) + "\n")
+    out = result_files.save("env", result)
     print(
         f"task/Lift steps/s: median paired ratio {result['median_ratio']:.3f} "
         f"({result['task_steps_per_s']:.0f} vs {result['lift_steps_per_s']:.0f} steps/s); "

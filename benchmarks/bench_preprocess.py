@@ -11,7 +11,6 @@ seed, so later runs reuse it).
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import shutil
 import subprocess
@@ -19,6 +18,8 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+
+import result_files  # (benchmarks/result_files.py, beside this script)
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
@@ -78,9 +79,7 @@ def main() -> None:
         "peak_rss_mib": max(memory),
         "runs": {"rlihf": ours, "plain": plain},
     }
-    out = HERE / "results" / "preprocess.json"
-    out.parent.mkdir(exist_ok=True)
-    out.write_text(json.dumps(result, indent=2) + "\n")
+    result_files.save("preprocess", result)
     print(f"preprocess (median of {args.repeats}): rlihf {result['rlihf_preprocess_s']:.1f} s vs plain MNE {result['plain_mne_s']:.1f} s; "
           f"median paired ratio {result['ratio']:.3f} (target <= 1.1; ratio of best runs {result['ratio_of_best']:.3f}); "
           f"peak memory {result['peak_rss_mib']:.0f} MiB (target < 1536)")

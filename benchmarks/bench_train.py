@@ -16,7 +16,6 @@ inference costs the same whatever its weights. Also reports the projected time o
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
 import sys
 import tempfile
@@ -27,6 +26,8 @@ import numpy as np
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent / "src"))
+
+import result_files  # noqa: E402  (benchmarks/result_files.py, beside this script)
 
 from rlihf_cli.artefacts import EpochSet, SubjectEpochs  # noqa: E402
 from rlihf_cli.eeg import decoder as decoder_stage  # noqa: E402
@@ -122,9 +123,7 @@ def main() -> None:
         "checkpoint_s_median": statistics.median(CHECKPOINT_COSTS),
         "projected_150k_run_min": {k: round(150_000 / statistics.median(r[k] for r in rounds) / 60, 1) for k in ("bare_sb3", "sparse", "rlihf")},
     }
-    out = HERE / "results" / "train.json"
-    out.parent.mkdir(exist_ok=True)
-    out.write_text(json.dumps(result, indent=2) + "\n")
+    out = result_files.save("train", result)
     print(
         f"sparse / bare SB3: {result['sparse_vs_bare']:.3f}; rlihf (streaming) / sparse: {result['rlihf_vs_sparse']:.3f}; "
         f"checkpoint (policy + replay buffer) {result['checkpoint_s_median']:.2f} s each, once per 10k steps; "
