@@ -212,16 +212,15 @@ class Run:
         self.replay_path = work / "replay_buffer.pkl"
         self.log_path = work / "episodes.csv"
         env = make_env(config.task, reward="sparse" if config.reward == "rlihf" else config.reward)
-        if feedback:
-            self.env = TrainingReward(env, config.reward, config.observer, feedback["sampler"], feedback["channel"], config.schedule())
-        else:
-            self.env = TrainingReward(env, config.reward, config.observer)
+        sampler, channel = (feedback["sampler"], feedback["channel"]) if feedback else (None, None)
+        self.env = TrainingReward(env, config.reward, config.observer, sampler, channel, config.schedule() if feedback else None)
         self.tensorboard = tensorboard
         self.state = json.loads(self.state_path.read_text()) if self.state_path.is_file() else None
         self.episodes = [dict(r) for r in read_episode_log(self.log_path)]
         self.tally = FeedbackTally()
         self.wall_time = 0.0
         self.checkpoint_time = 0.0  # seconds spent writing checkpoints in this process
+
     @property
     def resumed_from(self) -> int:
         return int(self.state["step"]) if self.state else 0
@@ -234,11 +233,10 @@ class Run:
             step = self.resumed_from
             model = SAC.load(self.checkpoints / f"step_{step:07d}.zip", env=self.env, tensorboard_log=tensorboard)
             model.load_replay_buffer(self.replay_path)
-            wrapper = self.env
-            wrapper.steps = step
-            if wrapper.sampler is not None:
-                wrapper.sampler.restore(self.state["sampler"])
-                wrapper.feedback.restore(self.state["feedback"])
+            self.env.steps = step
+            if self.env.sampler is not None:
+                self.env.sampler.restore(self.state["sampler"])
+                self.env.feedback.restore(self.state["feedback"])
             self.tally = FeedbackTally(self.state["tally"])
             self.wall_time = float(self.state["wall_time_s"])
             self.episodes = [r for r in self.episodes if int(r["end_step"]) <= step]
@@ -252,11 +250,10 @@ class Run:
         with replace_atomically(self.replay_path) as tmp, open(tmp, "wb") as fh:
             model.save_replay_buffer(fh)
         write_episode_log(self.log_path, self.episodes)
-        wrapper = self.env
         state = {
             "step": step,
-            "sampler": wrapper.sampler.state() if wrapper.sampler is not None else None,
-            "feedback": wrapper.feedback.state() if wrapper.feedback is not None else None,
+            "sampler": self.env.sampler.state() if self.env.sampler is not None else None,
+            "feedback": self.env.feedback.state() if self.env.feedback is not None else None,
             "tally": self.tally.counts,
             "wall_time_s": self.wall_time + (time.perf_counter() - started),
         }
