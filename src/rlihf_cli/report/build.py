@@ -125,7 +125,8 @@ def build(store: Store, evaluation_keys: list[str] | None, staging: Path) -> dic
                           ("table", run_header, run_rows)]),
         ("Phase table", ["Mean ± std over runs (subject × seed) of each run's mean over its evaluation points in the phase ("
                          + ", ".join(f"{name} {lo}-{hi}" for name, lo, hi in phases)
-                         + " steps: thirds of the budget, as in the thesis); each point is the mean over its rollouts.",
+                         + " steps: thirds of the budget, as in the thesis); each point is the mean over its rollouts. "
+                         "Path efficiency is ideal / executed path length, so a policy that hardly moves scores far above 1: read it with the success rate.",
                          ("table", table_header, table_rows)]),
         ("RLIHF against the baselines", [f"Two-sided tests on the runs' phase values; Hedges' g and the bootstrap interval are for "
                                          f"RLIHF minus the baseline. With fewer than {MIN_RUNS} runs on a side the tests are only indicative.",
