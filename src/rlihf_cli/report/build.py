@@ -19,7 +19,7 @@ from pathlib import Path
 from rlihf_cli.artefacts import Decoder, Report
 from rlihf_cli.errors import BadInput
 from rlihf_cli.report import figures
-from rlihf_cli.report.results import MAIN_W_HF, TABLE_METRICS, collect_runs, comparisons, condition_name, phase_table
+from rlihf_cli.report.results import MAIN_W_HF, TABLE_METRICS, collect_runs, comparisons, condition_name, find_evaluations, phase_table
 from rlihf_cli.report.stats import MIN_RUNS, phases_for
 from rlihf_cli.sim.env import TaskConfig
 from rlihf_cli.sim.scene import make_task, obstacle_boxes
@@ -174,7 +174,7 @@ def _write_html(path: Path, sections, staging: Path) -> None:
 
 def run(store: Store, evaluation_keys: list[str] | None = None, out: Path | None = None) -> Report:
     """Build (or reuse) the report for these evaluations and copy it to ``out``."""
-    keys = sorted(e.key for e in _evaluations(store, evaluation_keys))
+    keys = sorted(e.key for e in find_evaluations(store, evaluation_keys))
     if not keys:
         raise BadInput(f"store '{store.root}' has no evaluations; run `rlihf evaluate` first.")
     inputs = {f"evaluation_{i:03d}": k for i, k in enumerate(keys)}
@@ -186,11 +186,3 @@ def run(store: Store, evaluation_keys: list[str] | None = None, out: Path | None
         for name in report.files():
             shutil.copyfile(directory / name, out / name)
     return report
-
-
-def _evaluations(store: Store, keys: list[str] | None):
-    from rlihf_cli.artefacts import Evaluation
-
-    if keys:
-        return [Evaluation.resolve(store, k) for k in keys]
-    return [Evaluation.load(store.directory_of(m)) for m in store.manifests(Evaluation.kind)]

@@ -61,12 +61,17 @@ class Run:
         return np.array(steps), np.array([np.mean([float(r[metric]) for r in self.rows if r["step"] == s]) for s in steps])
 
 
+def find_evaluations(store: Store, evaluation_keys: list[str] | None = None) -> list[Evaluation]:
+    """The named evaluations (key prefixes), or every evaluation in the store."""
+    if evaluation_keys:
+        return [Evaluation.resolve(store, k) for k in evaluation_keys]
+    return [Evaluation.load(store.directory_of(m)) for m in store.manifests(Evaluation.kind)]
+
+
 def collect_runs(store: Store, evaluation_keys: list[str] | None = None) -> list[Run]:
     """Every evaluation in the store (or the named ones), with its policy and rollout rows."""
-    evaluations = [Evaluation.resolve(store, k) for k in evaluation_keys] if evaluation_keys else [
-        Evaluation.load(store.directory_of(m)) for m in store.manifests(Evaluation.kind)]
     runs = []
-    for e in evaluations:
+    for e in find_evaluations(store, evaluation_keys):
         policy_key = e.manifest["inputs"].get("policy")
         policy = Policy.resolve(store, policy_key) if policy_key else None
         runs.append(Run(e, policy, e.rows()))
