@@ -19,7 +19,7 @@ from rich.console import Console
 from rich.table import Table
 
 from rlihf_cli.errors import BadInput
-from rlihf_cli.progress import RichProgress, Silent
+from rlihf_cli.progress import LineProgress, RichProgress, Silent
 from rlihf_cli.store import DEFAULT_ROOT, Store
 
 app = typer.Typer(
@@ -38,7 +38,10 @@ QuietOption = Annotated[bool, typer.Option("--quiet", "-q", help="Hide progress 
 
 
 def _progress(quiet: bool, unit: str):
-    return nullcontext(Silent()) if quiet else RichProgress(err, unit)
+    """A rich bar on a terminal; plain lines every 30 s in a log, where a bar would stay blank."""
+    if quiet:
+        return nullcontext(Silent())
+    return RichProgress(err, unit) if err.is_terminal else LineProgress(sys.stderr, unit)
 
 
 def _emit_key(key: str) -> None:

@@ -270,8 +270,7 @@ class Run:
         remaining = config.steps - self.resumed_from
         if self.resumed_from:
             progress.note(f"resuming from the checkpoint at step {self.resumed_from} ({len(self.episodes)} episodes logged)")
-        progress.start(f"SAC {config.reward}", config.steps, unit="steps")
-        progress.advance(self.resumed_from)
+        progress.start(f"SAC {config.reward}", config.steps, unit="steps", done=self.resumed_from)
         started = time.perf_counter()
 
         class Callback(BaseCallback):
