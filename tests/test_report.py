@@ -84,3 +84,28 @@ def test_report_on_partial_results_lists_what_is_missing(tmp_path, cli):
     assert "missing" in (tmp_path / "out" / "report.md").read_text()
     code, out, err = cli("report", "--store", tmp_path / "empty", "--quiet")
     assert code == 2 and "no evaluations" in err and out == ""
+
+
+def _fake_run(policy_key, evaluation_key, reward="dense", seed=0, **config):
+    from types import SimpleNamespace
+
+    from rlihf_cli.report.results import Run
+
+    full = {"reward": reward, "seed": seed, "subject": None, "steps": 150000, "task": {"rewards": {"reach_scales": [2.0, 10.0]}}} | config
+    policy = SimpleNamespace(key=policy_key, config=full)
+    evaluation = SimpleNamespace(key=evaluation_key, summary={"policy": policy_key, "reward": reward, "seed": seed})
+    return Run(evaluation, policy, [])
+
+
+def test_report_refuses_to_pool_different_training_settings_or_a_policy_evaluated_twice():
+    from rlihf_cli.errors import BadInput
+    from rlihf_cli.report.results import check_comparable
+
+    seeds = [_fake_run("a" * 64, "e1" * 32, seed=0), _fake_run("b" * 64, "e2" * 32, seed=1)]
+    check_comparable(seeds)  # replicates differ only in seed
+    variant = _fake_run("c" * 64, "e3" * 32, seed=2, task={"rewards": {"reach_scales": [2.0]}})
+    with pytest.raises(BadInput, match=r"RL dense pools policies .*aaaaaaaa and cccccccc differ in task\.rewards\.reach_scales"):
+        check_comparable(seeds + [variant])
+    check_comparable(seeds + [_fake_run("c" * 64, "e3" * 32, reward="sparse", task={"rewards": {"reach_scales": [2.0]}})])  # another condition
+    with pytest.raises(BadInput, match=r"policy aaaaaaaa has 2 evaluations \(e1e1e1e1, e4e4e4e4\)"):
+        check_comparable(seeds + [_fake_run("a" * 64, "e4" * 32)])

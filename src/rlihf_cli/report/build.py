@@ -19,7 +19,7 @@ from pathlib import Path
 from rlihf_cli.artefacts import Decoder, Report
 from rlihf_cli.errors import BadInput
 from rlihf_cli.report import figures
-from rlihf_cli.report.results import MAIN_W_HF, TABLE_METRICS, collect_runs, comparisons, condition_name, find_evaluations, phase_table
+from rlihf_cli.report.results import MAIN_W_HF, TABLE_METRICS, check_comparable, collect_runs, comparisons, condition_name, find_evaluations, phase_table
 from rlihf_cli.report.stats import MIN_RUNS, phases_for
 from rlihf_cli.sim.env import TaskConfig
 from rlihf_cli.sim.scene import make_task, obstacle_boxes
@@ -53,6 +53,7 @@ def build(store: Store, evaluation_keys: list[str] | None, staging: Path) -> dic
     runs = sorted(collect_runs(store, evaluation_keys), key=lambda r: (r.is_reference, r.condition, str(r.subject), r.seed or 0))
     if not runs:
         raise BadInput(f"store '{store.root}' has no evaluations; run `rlihf evaluate` first.")
+    check_comparable(runs)
     trained = [r for r in runs if not r.is_reference]
     main = condition_name("rlihf", MAIN_W_HF)
     conditions = ["RL sparse", "RL dense", main]

@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from rlihf_cli.artefacts import Evaluation, Policy
+from rlihf_cli.errors import BadInput
 from rlihf_cli.report.stats import PHASES, Comparison, compare, mean_std, run_phase_values
 from rlihf_cli.store import Store
 
@@ -76,6 +77,43 @@ def collect_runs(store: Store, evaluation_keys: list[str] | None = None) -> list
         policy = Policy.resolve(store, policy_key) if policy_key else None
         runs.append(Run(e, policy, e.rows()))
     return runs
+
+
+REPLICATE_FIELDS = ("seed", "subject")
+"""What may differ between the runs of one condition: they are its replicates."""
+
+
+def _flat(config: dict, prefix: str = "") -> dict:
+    flat = {}
+    for name, value in config.items():
+        if isinstance(value, dict):
+            flat |= _flat(value, f"{prefix}{name}.")
+        else:
+            flat[f"{prefix}{name}"] = value
+    return flat
+
+
+def check_comparable(runs: list[Run]) -> None:
+    """Refuse to pool what is not one condition: a policy evaluated twice, or runs of one
+    condition trained with different settings (say, two dense-reward variants in one store)."""
+    evaluations_of: dict[str, list[str]] = {}
+    for r in runs:
+        evaluations_of.setdefault(r.evaluation.summary["policy"], []).append(r.evaluation.key[:8])
+    for policy, keys in evaluations_of.items():
+        if len(keys) > 1:
+            raise BadInput(f"policy {policy[:8]} has {len(keys)} evaluations ({', '.join(keys)}); choose one with --evaluations.")
+    settings: dict[str, dict[str, Run]] = {}
+    for r in runs:
+        if r.policy is None:
+            continue
+        flat = {k: v for k, v in _flat(r.policy.config).items() if k not in REPLICATE_FIELDS}
+        first = settings.setdefault(r.condition, {"run": r, "flat": flat})
+        differing = sorted(k for k in flat.keys() | first["flat"].keys() if flat.get(k) != first["flat"].get(k))
+        if differing:
+            raise BadInput(
+                f"{r.condition} pools policies trained with different settings ({first['run'].policy.key[:8]} and "
+                f"{r.policy.key[:8]} differ in {', '.join(differing)}); choose the evaluations of one with --evaluations."
+            )
 
 
 @dataclass(frozen=True)
