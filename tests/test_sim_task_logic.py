@@ -129,7 +129,13 @@ def test_success_bonus_is_paid_once_per_episode():
 def test_dense_matches_its_formula_and_grows_along_the_path():
     can = np.array([0.0, 0.0, 0.0])
     reach = state([0, 0, 0.5], can=can)
-    assert shaping(reach, PATH, REWARDS) == pytest.approx(0.3 * (1 - math.tanh(2 * 0.5)) * 1.0)
+    assert shaping(reach, PATH, REWARDS) == pytest.approx(0.3 * (2 - math.tanh(2 * 0.5) - math.tanh(10 * 0.5)) / 2)
+    slow_only = RewardConfig(reach_scales=(2.0,))
+    assert shaping(reach, PATH, slow_only) == pytest.approx(0.3 * (1 - math.tanh(2 * 0.5)))
+    # the steep half pays for the last centimetres: 8 cm -> 1 cm gains over twice as much as with k = 2 alone
+    near, hover = state([0, 0, 0.01], can=can), state([0, 0, 0.08], can=can)
+    gain = shaping(near, PATH, REWARDS) - shaping(hover, PATH, REWARDS)
+    assert gain > 2 * (shaping(near, PATH, slow_only) - shaping(hover, PATH, slow_only)) > 0
     carried = [state([x, 0, 1.0], grasped=True) for x in np.linspace(0, 1, 6)]
     values = [dense_reward(s, PATH, REWARDS) for s in carried]
     assert np.all(np.diff(values) > 0)
@@ -164,3 +170,15 @@ def test_observer_errors_and_their_reasons():
     # thresholds are options: a wider margin turns the same step into an error
     step = state([0.25, 0, 1.0], grasped=True, clearance=0.08)
     assert judge(a, step, ObserverConfig(margin=0.1)).reason == "clearance"
+
+
+def test_task_config_round_trips_through_json_and_reads_configs_recorded_before_reach_scales():
+    import json
+
+    from rlihf_cli.sim.env import TaskConfig
+
+    config = TaskConfig()
+    assert TaskConfig.from_dict(json.loads(json.dumps(config.to_dict()))) == config
+    old = json.loads(json.dumps(config.to_dict()))
+    del old["rewards"]["reach_scales"]
+    assert TaskConfig.from_dict(old).rewards.reach_scales == (2.0,)  # what those runs were trained with

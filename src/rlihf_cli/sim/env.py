@@ -43,8 +43,10 @@ class TaskConfig:
         scene["obstacles"] = tuple(ObstaclePlacement(**o) for o in scene["obstacles"])
         for name in ("can_xy", "goal_xy"):
             scene[name] = tuple(scene[name])
+        rewards = dict(data["rewards"])
+        rewards["reach_scales"] = tuple(rewards.get("reach_scales", (2.0,)))  # recorded before it existed: k = 2 alone
         return cls(
-            scene=SceneConfig(**scene), path=PathConfig(**data["path"]), rewards=RewardConfig(**data["rewards"]),
+            scene=SceneConfig(**scene), path=PathConfig(**data["path"]), rewards=RewardConfig(**rewards),
             rest_tolerance=data["rest_tolerance"],
         )
 

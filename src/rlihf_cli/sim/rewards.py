@@ -9,11 +9,13 @@ along it (the carry part counts only while the can is grasped), ``phi = s / L``.
 
 - **sparse**: ``r = B * success - C * contact``.
 - **dense** (training): ``r = sparse + h`` with the staged shaping
-  ``h = 0.3 * (1 - tanh(2 |e - c|)) * (0.5 + 0.5 a)`` before the grasp and
+  ``h = 0.3 * R(|e - c|) * (0.5 + 0.5 a)`` before the grasp, with the reach term
+  ``R(d) = mean over k in (2, 10) of (1 - tanh(k d))``, and
   ``h = 0.4 + 0.6 * ((s - L_reach) / L_carry) * (0.5 + 0.5 a)`` while grasping, so
   ``0 <= h <= 1``: reach the can, grasp it, carry it along the path, lower it onto the goal.
-  The reach term falls off slowly (still 0.17 at 60 cm), so that moving toward the can pays
-  from anywhere in the workspace.
+  Its slow half (k = 2, still 0.17 at 60 cm) pays for moving toward the can from anywhere in
+  the workspace; its steep half (k = 10, robosuite's Lift) pays for the last centimetres,
+  where the grasp is.
   ``B`` exceeds what hovering just short of the goal could earn (``1 / (1 - gamma)`` = 100
   for SB3's gamma 0.99), so finishing pays more than lingering.
 - **unified** (evaluation only, the same for agents trained under any reward):
@@ -43,6 +45,10 @@ class RewardConfig:
     collision_penalty: float = 0.25
     """C: per step in which the arm or gripper touches an obstacle (at 1, SAC learned to flee to
     where nothing pays or costs anything and stayed there: dense earned ~0.001 per step at 20k)."""
+    reach_scales: tuple[float, ...] = (2.0, 10.0)
+    """k: the reach term is the mean of ``1 - tanh(k d)`` over these. With (2,) alone, dense SAC
+    hovered 7-9 cm from the can from 50k to 150k steps (hovering earned 0.25 of the 0.3 the
+    reach stage can pay) and never grasped; the steep k = 10 pays for closing in."""
     path_sigma: float = 0.05
     """sigma: distance from the ideal path at which alignment has fallen to 1/e (metres)."""
     unified_success: float = 10.0
@@ -65,7 +71,8 @@ def shaping(state: TaskState, path: IdealPath, config: RewardConfig) -> float:
     """The dense reward's staged term h in [0, 1]."""
     on_path = 0.5 + 0.5 * alignment(state, config)
     if not state.grasped:
-        reach = 1.0 - np.tanh(2.0 * float(np.linalg.norm(state.eef - state.can)))
+        distance = float(np.linalg.norm(state.eef - state.can))
+        reach = float(np.mean([1.0 - np.tanh(k * distance) for k in config.reach_scales]))
         return float(0.3 * reach * on_path)
     carried = path.length - path.reach_length
     fraction = np.clip((state.progress - path.reach_length) / carried, 0.0, 1.0) if carried > 0 else 1.0
