@@ -98,6 +98,17 @@ def test_weight_schedules():
     assert [linear(0), linear(50), linear(100), linear(500)] == pytest.approx([0.1, 0.4, 0.7, 0.7])
 
 
+def test_dense_shaping_settings_name_dense_runs_only():
+    from dataclasses import replace
+
+    steep, slow = TaskConfig(), TaskConfig(rewards=replace(TaskConfig().rewards, reach_scales=(2.0,)))
+    key = lambda reward, task: TrainConfig(reward=reward, subject="1" if reward == "rlihf" else None, task=task).as_key_config()
+    assert key("dense", steep) != key("dense", slow)
+    assert key("sparse", steep) == key("sparse", slow) and key("rlihf", steep) == key("rlihf", slow)
+    assert "reach_scales" not in key("sparse", steep)["task"]["rewards"]
+    assert key("sparse", steep)["task"]["rewards"]["collision_penalty"] == 0.25  # what sparse reads stays in
+
+
 def test_rlihf_reward_is_the_sparse_reward_plus_weighted_feedback_exactly():
     X, y = marked_epochs()
     env = TrainingReward(

@@ -36,6 +36,8 @@ if TYPE_CHECKING:
     from rlihf_cli.sim.path import IdealPath
 
 REWARD_MODES = ("sparse", "dense", "unified")
+DENSE_ONLY_FIELDS = ("reach_scales",)
+"""RewardConfig fields that only the dense shaping reads: they do not name sparse or RLIHF runs."""
 
 
 @dataclass(frozen=True)
@@ -46,9 +48,10 @@ class RewardConfig:
     """C: per step in which the arm or gripper touches an obstacle (at 1, SAC learned to flee to
     where nothing pays or costs anything and stayed there: dense earned ~0.001 per step at 20k)."""
     reach_scales: tuple[float, ...] = (2.0, 10.0)
-    """k: the reach term is the mean of ``1 - tanh(k d)`` over these. With (2,) alone, dense SAC
-    hovered 7-9 cm from the can from 50k to 150k steps (hovering earned 0.25 of the 0.3 the
-    reach stage can pay) and never grasped; the steep k = 10 pays for closing in."""
+    """k: the reach term is the mean of ``1 - tanh(k d)`` over these. With (2,) alone, dense SAC's
+    deterministic policy hovered 7-9 cm from the can at 80k steps (earning 0.25 of the 0.3 per
+    step the reach stage pays) and made its first grasps in training only after 100k steps;
+    the steep k = 10 (robosuite Lift's) pays for closing in."""
     path_sigma: float = 0.05
     """sigma: distance from the ideal path at which alignment has fallen to 1/e (metres)."""
     unified_success: float = 10.0
