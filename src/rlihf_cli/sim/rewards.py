@@ -51,7 +51,8 @@ class RewardConfig:
     """k: the reach term is the mean of ``1 - tanh(k d)`` over these. With (2,) alone, dense SAC's
     deterministic policy hovered 7-9 cm from the can at 80k steps (earning 0.25 of the 0.3 per
     step the reach stage pays) and made its first grasps in training only after 100k steps;
-    the steep k = 10 (robosuite Lift's) pays for closing in."""
+    the steep k = 10 (robosuite Lift's) pays for closing in. Neither setting has yet produced a
+    success by 150k steps: the grasps do not hold through the lift."""
     path_sigma: float = 0.05
     """sigma: distance from the ideal path at which alignment has fallen to 1/e (metres)."""
     unified_success: float = 10.0
