@@ -102,16 +102,16 @@ def check_comparable(runs: list[Run]) -> None:
     for policy, keys in evaluations_of.items():
         if len(keys) > 1:
             raise BadInput(f"policy {policy[:8]} has {len(keys)} evaluations ({', '.join(keys)}); choose one with --evaluations.")
-    settings: dict[str, dict[str, Run]] = {}
+    first_of: dict[str, tuple[Run, dict]] = {}  # condition -> its first run and that run's settings
     for r in runs:
         if r.policy is None:
             continue
         flat = {k: v for k, v in _flat(r.policy.config).items() if k not in REPLICATE_FIELDS}
-        first = settings.setdefault(r.condition, {"run": r, "flat": flat})
-        differing = sorted(k for k in flat.keys() | first["flat"].keys() if flat.get(k) != first["flat"].get(k))
+        first, first_flat = first_of.setdefault(r.condition, (r, flat))
+        differing = sorted(k for k in flat.keys() | first_flat.keys() if flat.get(k) != first_flat.get(k))
         if differing:
             raise BadInput(
-                f"{r.condition} pools policies trained with different settings ({first['run'].policy.key[:8]} and "
+                f"{r.condition} pools policies trained with different settings ({first.policy.key[:8]} and "
                 f"{r.policy.key[:8]} differ in {', '.join(differing)}); choose the evaluations of one with --evaluations."
             )
 
