@@ -139,10 +139,43 @@ def test_dense_matches_its_formula_and_grows_along_the_path():
     carried = [state([x, 0, 1.0], grasped=True) for x in np.linspace(0, 1, 6)]
     values = [dense_reward(s, PATH, REWARDS) for s in carried]
     assert np.all(np.diff(values) > 0)
-    assert values[0] == pytest.approx(0.4 + 0.6 * (1 / 2)) and values[-1] == pytest.approx(1.0)
+    # the lift (first carry segment, length 1 of the carry part's 2) earns lift_share = 0.4 of the carry pay
+    assert values[0] == pytest.approx(0.4 + 0.6 * 0.4) and values[-1] == pytest.approx(1.0)
     off = state([0.5, 0.05, 1.0], grasped=True)
-    assert shaping(off, PATH, REWARDS) == pytest.approx(0.4 + 0.6 * 0.75 * (0.5 + 0.5 * math.exp(-1)))
-    assert dense_reward(state([0.5, 0, 1.0], grasped=True, contact=True), PATH, REWARDS) == pytest.approx(0.4 + 0.6 * 0.75 - REWARDS.collision_penalty)
+    assert shaping(off, PATH, REWARDS) == pytest.approx(0.4 + 0.6 * 0.7 * (0.5 + 0.5 * math.exp(-1)))
+    assert dense_reward(state([0.5, 0, 1.0], grasped=True, contact=True), PATH, REWARDS) == pytest.approx(0.4 + 0.6 * 0.7 - REWARDS.collision_penalty)
+
+
+def test_lifting_pays_its_share_of_the_carry_stage():
+    half_lifted = state([0, 0, 0.5], grasped=True)
+    assert shaping(half_lifted, PATH, REWARDS) == pytest.approx(0.4 + 0.6 * 0.4 * 0.5)
+    by_arc_length = RewardConfig(lift_share=None)  # the lift is 1 of the carry part's 2 metres
+    assert shaping(half_lifted, PATH, by_arc_length) == pytest.approx(0.4 + 0.6 * 0.25)
+    assert shaping(state([0.5, 0, 1.0], grasped=True), PATH, by_arc_length) == pytest.approx(0.4 + 0.6 * 0.75)
+    heights = [shaping(state([0, 0, z], grasped=True), PATH, REWARDS) for z in np.linspace(0, 1, 5)]
+    assert np.all(np.diff(heights) == pytest.approx(0.6 * 0.4 / 4))
+
+
+def test_touching_the_can_off_centre_is_not_paid_as_holding_it():
+    can = np.array([0.0, 0.0, 0.0])
+    rim = state([0.04, 0, 0.0], can=can, grasped=True)  # both finger groups touch, gripper 4 cm off the axis
+    reach_pay = 0.3 * (2 - math.tanh(2 * 0.04) - math.tanh(10 * 0.04)) / 2
+    assert shaping(rim, PATH, REWARDS) == pytest.approx(reach_pay * (0.5 + 0.5 * math.exp(-((rim.deviation / 0.05) ** 2))))
+    centred = state([0.01, 0, 0.0], can=can, grasped=True)
+    assert shaping(centred, PATH, REWARDS) >= REWARDS.grasp_weight
+    assert shaping(rim, PATH, RewardConfig(grasp_distance=None)) >= REWARDS.grasp_weight  # any contact, as before
+
+
+def test_shaping_settings_from_the_command_line():
+    from rlihf_cli.sim.rewards import with_shaping
+
+    config = with_shaping(REWARDS, ["reach_weight=0.1", "reach_scales=2,5", "lift_share=none", "grasp_distance=0.02"])
+    assert (config.reach_weight, config.reach_scales, config.lift_share, config.grasp_distance) == (0.1, (2.0, 5.0), None, 0.02)
+    assert config.success_bonus == REWARDS.success_bonus
+    for bad, named in [("reach_weight=1.5", "reach_weight"), ("success_bonus=3", "NAME one of"), ("grasp_distance=-1", "grasp_distance"),
+                       ("reach_scales=2,x", "reach_scales"), ("lift_share", "NAME one of"), ("grasp_weight=none", "grasp_weight")]:
+        with pytest.raises(ValueError, match=named):
+            with_shaping(REWARDS, [bad])
 
 
 def test_unified_rewards_progress_on_the_path_only():
@@ -180,5 +213,7 @@ def test_task_config_round_trips_through_json_and_reads_configs_recorded_before_
     config = TaskConfig()
     assert TaskConfig.from_dict(json.loads(json.dumps(config.to_dict()))) == config
     old = json.loads(json.dumps(config.to_dict()))
-    del old["rewards"]["reach_scales"]
-    assert TaskConfig.from_dict(old).rewards.reach_scales == (2.0,)  # what those runs were trained with
+    for name in ("reach_scales", "lift_share", "grasp_distance"):
+        del old["rewards"][name]
+    recorded = TaskConfig.from_dict(old).rewards  # what those runs were trained with
+    assert (recorded.reach_scales, recorded.lift_share, recorded.grasp_distance) == ((2.0,), None, None)

@@ -254,6 +254,7 @@ def train(
     feedback: Annotated[str, typer.Option(help="streaming (ring buffer and decoder every step) or lookup (precomputed; identical rewards).")] = "streaming",
     action: Annotated[str, typer.Option(help="Arm control: position (4-dim action) or pose (7-dim).")] = "position",
     horizon: Annotated[int, typer.Option(help="Control steps per episode.")] = 1000,
+    shaping: Annotated[Optional[list[str]], typer.Option("--shaping", help="Dense shaping setting NAME=VALUE, repeatable (dense only), e.g. reach_weight=0.1; see README.")] = None,
     lr: Annotated[float, typer.Option(help="SAC learning rate (SB3 default).")] = 3e-4,
     buffer_size: Annotated[Optional[int], typer.Option(help="Replay buffer size in transitions; default: --steps (SB3's 1e6 never fills sooner).")] = None,
     batch_size: Annotated[int, typer.Option(help="SAC batch size (SB3 default).")] = 256,
@@ -273,8 +274,15 @@ def train(
     from rlihf_cli.artefacts import Decoder, EpochSet
     from rlihf_cli.rl import train as stage
     from rlihf_cli.sim.env import TaskConfig
+    from rlihf_cli.sim.rewards import RewardConfig, with_shaping
     from rlihf_cli.sim.scene import ACTION_MODES, SceneConfig
 
+    if shaping and reward != "dense":
+        raise BadInput(f"--shaping sets the dense reward's shaping and does not apply to --reward {reward}.")
+    try:
+        rewards = with_shaping(RewardConfig(), shaping or [])
+    except ValueError as error:
+        raise BadInput(str(error)) from None
     if action not in ACTION_MODES:
         raise BadInput(f"--action must be one of {', '.join(ACTION_MODES)}, not {action!r}.")
     try:
@@ -289,7 +297,7 @@ def train(
     )
     config = stage.TrainConfig(
         reward=reward, subject=subject, seed=seed, steps=steps, eval_every=eval_every, w_hf=w_hf, w_hf_schedule=w_hf_schedule,
-        w_hf_end=w_hf_end, sac=sac, task=TaskConfig(scene=SceneConfig(action=action, horizon=horizon)),
+        w_hf_end=w_hf_end, sac=sac, task=TaskConfig(scene=SceneConfig(action=action, horizon=horizon), rewards=rewards),
     )
     config.check()
     s = Store(store)

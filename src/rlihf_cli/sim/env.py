@@ -44,7 +44,10 @@ class TaskConfig:
         for name in ("can_xy", "goal_xy"):
             scene[name] = tuple(scene[name])
         rewards = dict(data["rewards"])
-        rewards["reach_scales"] = tuple(rewards.get("reach_scales", (2.0,)))  # recorded before it existed: k = 2 alone
+        # Recorded before these fields existed: what those runs were trained with.
+        rewards["reach_scales"] = tuple(rewards.get("reach_scales", (2.0,)))
+        rewards.setdefault("lift_share", None)
+        rewards.setdefault("grasp_distance", None)
         return cls(
             scene=SceneConfig(**scene), path=PathConfig(**data["path"]), rewards=RewardConfig(**rewards),
             rest_tolerance=data["rest_tolerance"],

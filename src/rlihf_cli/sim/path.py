@@ -91,6 +91,11 @@ class IdealPath:
     def reach_length(self) -> float:
         return path_length(self.reach)
 
+    @cached_property
+    def lift_length(self) -> float:
+        """Length of the carry part's first segment: the lift from the grasp point."""
+        return path_length(self.waypoints[self.grasp_index : self.grasp_index + 2])
+
     def locate(self, eef: np.ndarray, grasped: bool) -> tuple[float, float, np.ndarray]:
         """Progress (arc length from the start), distance to the path, and the next waypoint.
 

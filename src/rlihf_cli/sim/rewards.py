@@ -9,13 +9,17 @@ along it (the carry part counts only while the can is grasped), ``phi = s / L``.
 
 - **sparse**: ``r = B * success - C * contact``.
 - **dense** (training): ``r = sparse + h`` with the staged shaping
-  ``h = 0.3 * R(|e - c|) * (0.5 + 0.5 a)`` before the grasp, with the reach term
+  ``h = W_r * R(|e - c|) * (0.5 + 0.5 a)`` before the can is held, with the reach term
   ``R(d) = mean over k in (2, 10) of (1 - tanh(k d))``, and
-  ``h = 0.4 + 0.6 * ((s - L_reach) / L_carry) * (0.5 + 0.5 a)`` while grasping, so
-  ``0 <= h <= 1``: reach the can, grasp it, carry it along the path, lower it onto the goal.
-  Its slow half (k = 2, still 0.17 at 60 cm) pays for moving toward the can from anywhere in
-  the workspace; its steep half (k = 10, robosuite's Lift) pays for the last centimetres,
-  where the grasp is.
+  ``h = W_g + (1 - W_g) * F(s) * (0.5 + 0.5 a)`` while it is held, so
+  ``0 <= h <= 1``: reach the can, grasp it, lift it, carry it along the path, lower it onto
+  the goal. The reach term's slow half (k = 2, still 0.17 at 60 cm) pays for moving toward
+  the can from anywhere in the workspace; its steep half (k = 10, robosuite's Lift) pays for
+  the last centimetres, where the grasp is. ``F`` is the carry progress in [0, 1]: the lift
+  (the carry part's first, vertical segment) earns the share ``lift_share`` of it, the rest of
+  the carry part the remainder, each in proportion to arc length. The can counts as held
+  when the grasp check finds both finger groups on it and the gripper's centre is within
+  ``grasp_distance`` of the can's centre, so touching its rim does not pay as a grasp.
   ``B`` exceeds what hovering just short of the goal could earn (``1 / (1 - gamma)`` = 100
   for SB3's gamma 0.99), so finishing pays more than lingering.
 - **unified** (evaluation only, the same for agents trained under any reward):
@@ -26,7 +30,7 @@ along it (the carry part counts only while the can is grasped), ``phi = s / L``.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -36,7 +40,7 @@ if TYPE_CHECKING:
     from rlihf_cli.sim.path import IdealPath
 
 REWARD_MODES = ("sparse", "dense", "unified")
-DENSE_ONLY_FIELDS = ("reach_scales",)
+DENSE_ONLY_FIELDS = ("reach_scales", "reach_weight", "grasp_weight", "lift_share", "grasp_distance")
 """RewardConfig fields that only the dense shaping reads: they do not name sparse or RLIHF runs."""
 
 
@@ -53,6 +57,18 @@ class RewardConfig:
     step the reach stage pays) and made its first grasps in training only after 100k steps;
     the steep k = 10 (robosuite Lift's) pays for closing in. Neither setting has yet produced a
     success by 150k steps: the grasps do not hold through the lift."""
+    reach_weight: float = 0.3
+    """W_r: what the reach stage pays at most per step."""
+    grasp_weight: float = 0.4
+    """W_g: what holding the can pays per step before any carry progress."""
+    lift_share: float | None = 0.4
+    """Share of the carry stage's pay earned by lifting the can to the transit height; None: in
+    proportion to arc length along the whole carry part (0.19 of it in the default scene). At
+    that, lifting 1 cm earned under 0.01 per step and no run lifted the can by 150k steps."""
+    grasp_distance: float | None = 0.03
+    """Largest distance from the gripper's centre to the can's centre at which a grasp is paid
+    as holding (metres; the scripted expert holds it at 0.013); None: any two-finger contact.
+    With None, touching the can's rim paid the whole grasp stage."""
     path_sigma: float = 0.05
     """sigma: distance from the ideal path at which alignment has fallen to 1/e (metres)."""
     unified_success: float = 10.0
@@ -63,6 +79,39 @@ class RewardConfig:
     """U_p."""
 
 
+def with_shaping(config: RewardConfig, settings: list[str]) -> RewardConfig:
+    """``config`` with dense shaping settings given as ``NAME=VALUE`` (the CLI's ``--shaping``).
+
+    Raises ValueError with one sentence naming the setting when a name or value is not valid.
+    """
+    changes: dict = {}
+    for item in settings:
+        name, _, text = item.partition("=")
+        name, text = name.strip(), text.strip()
+        if name not in DENSE_ONLY_FIELDS or not text:
+            raise ValueError(f"--shaping takes NAME=VALUE with NAME one of {', '.join(DENSE_ONLY_FIELDS)}, not {item!r}.")
+        try:
+            if name == "reach_scales":
+                value = tuple(float(k) for k in text.split(","))
+                valid = all(k > 0 for k in value)
+            elif text.lower() == "none" and name in ("lift_share", "grasp_distance"):
+                value, valid = None, True
+            else:
+                value = float(text)
+                valid = value > 0 if name == "grasp_distance" else 0 <= value <= 1
+        except ValueError:
+            valid = False
+        if not valid:
+            allowed = {
+                "reach_scales": "positive numbers separated by commas",
+                "grasp_distance": "a positive distance in metres or none",
+                "lift_share": "a number in [0, 1] or none",
+            }.get(name, "a number in [0, 1]")
+            raise ValueError(f"--shaping {name} must be {allowed}, not {text!r}.")
+        changes[name] = value
+    return replace(config, **changes)
+
+
 def alignment(state: TaskState, config: RewardConfig) -> float:
     return float(np.exp(-((state.deviation / config.path_sigma) ** 2)))
 
@@ -71,16 +120,36 @@ def sparse_reward(state: TaskState, config: RewardConfig) -> float:
     return config.success_bonus * state.success - config.collision_penalty * state.in_contact
 
 
+def carry_fraction(progress: float, path: IdealPath, lift_share: float | None) -> float:
+    """F: how far along the carry part ``progress`` is, in [0, 1], the lift weighted by ``lift_share``."""
+    carried = path.length - path.reach_length
+    if carried <= 0:
+        return 1.0
+    along = float(np.clip(progress - path.reach_length, 0.0, carried))
+    lift = path.lift_length
+    if lift_share is None or lift <= 0 or lift >= carried:
+        return along / carried
+    if along <= lift:
+        return lift_share * along / lift
+    return lift_share + (1.0 - lift_share) * (along - lift) / (carried - lift)
+
+
+def held(state: TaskState, config: RewardConfig) -> bool:
+    """The grasp check, and the gripper centred on the can (``grasp_distance``)."""
+    if not state.grasped:
+        return False
+    return config.grasp_distance is None or float(np.linalg.norm(state.eef - state.can)) <= config.grasp_distance
+
+
 def shaping(state: TaskState, path: IdealPath, config: RewardConfig) -> float:
     """The dense reward's staged term h in [0, 1]."""
     on_path = 0.5 + 0.5 * alignment(state, config)
-    if not state.grasped:
+    if not held(state, config):
         distance = float(np.linalg.norm(state.eef - state.can))
         reach = float(np.mean([1.0 - np.tanh(k * distance) for k in config.reach_scales]))
-        return float(0.3 * reach * on_path)
-    carried = path.length - path.reach_length
-    fraction = np.clip((state.progress - path.reach_length) / carried, 0.0, 1.0) if carried > 0 else 1.0
-    return float(0.4 + 0.6 * fraction * on_path)
+        return float(config.reach_weight * reach * on_path)
+    fraction = carry_fraction(state.progress, path, config.lift_share)
+    return float(config.grasp_weight + (1.0 - config.grasp_weight) * fraction * on_path)
 
 
 def dense_reward(state: TaskState, path: IdealPath, config: RewardConfig) -> float:
