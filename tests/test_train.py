@@ -9,7 +9,7 @@ from conftest import FRONTAL_8, store_epochset, strong_errp_cohort
 from rlihf_cli.eeg.streaming import RingBuffer
 from rlihf_cli.rl.feedback import EpochSampler, LookupFeedback, StreamingFeedback, WeightSchedule
 from rlihf_cli.rl.reward import TrainingReward
-from rlihf_cli.rl.train import SACSettings, TrainConfig, run
+from rlihf_cli.rl.train import EPISODE_COLUMNS, SACSettings, TrainConfig, _episode_row, run
 from rlihf_cli.sim.env import TaskConfig, make_env
 from rlihf_cli.sim.scene import SceneConfig
 from rlihf_cli.store import Store
@@ -107,6 +107,19 @@ def test_dense_shaping_settings_name_dense_runs_only():
     assert key("sparse", steep) == key("sparse", slow) and key("rlihf", steep) == key("rlihf", slow)
     assert "reach_scales" not in key("sparse", steep)["task"]["rewards"]
     assert key("sparse", steep)["task"]["rewards"]["collision_penalty"] == 0.25  # what sparse reads stays in
+    by_arc = TaskConfig(rewards=replace(TaskConfig().rewards, lift_share=None))
+    assert key("dense", by_arc) != key("dense", steep) and key("sparse", by_arc) == key("sparse", steep)
+
+
+def test_episode_row_counts_grasp_steps_and_the_highest_lift():
+    heights, grasped = [0.84, 0.845, 0.90, 0.87, 0.84], [False, True, True, True, False]
+    steps = [{"reward": 0.1, "feedback": {"error": False},
+              "info": {"grasped": g, "can_pos": np.array([0.0, 0.0, z]), "rewards": {"sparse": 0, "dense": 0.1, "unified": 0},
+                       "is_success": False, "in_contact": False, "min_clearance": 0.1}}
+             for z, g in zip(heights, grasped)]
+    row = _episode_row(1, 5, steps)
+    assert row["grasp_steps"] == 3 and row["max_can_lift"] == pytest.approx(0.06)
+    assert set(row) == set(EPISODE_COLUMNS)
 
 
 def test_rlihf_reward_is_the_sparse_reward_plus_weighted_feedback_exactly():
@@ -159,6 +172,7 @@ def test_each_reward_trains_into_a_policy_that_loads_and_acts(eeg_store, reward,
     assert action.shape == (4,) and np.all(np.abs(action) <= 1)
     episodes = policy.episodes()
     assert [e["end_step"] for e in episodes] == [60, 120, 180] and all(e["steps"] == 60 for e in episodes)
+    assert all(0 <= e["grasp_steps"] <= e["steps"] and e["max_can_lift"] >= 0 for e in episodes)
     assert policy.summary["steps"] == 200 and policy.config["reward"] == reward
     if reward == "rlihf":
         feedback = policy.feedback
@@ -231,6 +245,8 @@ def test_bad_training_input_exits_2_and_stores_nothing(eeg_store, cli, tmp_path)
         (["--reward", "sparse", "--subject", "2"], "only used with --reward rlihf"),
         (["--reward", "dense", "--net-arch", "big"], "--net-arch"),
         (["--reward", "rlihf", "--subject", "2", "--feedback", "psychic"], "--feedback"),
+        (["--reward", "sparse", "--shaping", "reach_weight=0.1"], "does not apply to --reward sparse"),
+        (["--reward", "dense", "--shaping", "lift_share=2"], "--shaping lift_share must be"),
     ]
     for args, fragment in cases:
         code, out, err = cli(*base, *args)

@@ -270,9 +270,15 @@ class Policy(Artefact):
 
         with open(self.directory / self.EPISODES, newline="") as fh:
             rows = list(csv.DictReader(fh))
+        counts = ("episode", "end_step", "steps", "collisions", "grasp_steps")
         for row in rows:
             for name, value in row.items():
-                row[name] = value == "True" if name == "success" else int(value) if name in ("episode", "end_step", "steps", "collisions") else float(value)
+                if name == "success":
+                    row[name] = value == "True"
+                elif value == "":  # a column the run's older part did not log
+                    row[name] = None
+                else:
+                    row[name] = int(value) if name in counts else float(value)
         return rows
 
     @property

@@ -136,7 +136,10 @@ class TrainConfig:
 EPISODE_COLUMNS = (
     "episode", "end_step", "steps", "return", "return_sparse", "return_dense", "return_unified", "success",
     "collisions", "min_clearance", "observer_error_fraction", "mean_p_error", "online_accuracy", "w_hf",
+    "grasp_steps", "max_can_lift",
 )
+"""``grasp_steps``: steps with both finger groups on the can; ``max_can_lift``: the can's highest
+point above where it started (metres). Logs written before these existed leave them empty."""
 
 
 class FeedbackTally:
@@ -188,6 +191,8 @@ def _episode_row(episode: int, end_step: int, steps: list[dict]) -> dict:
         "mean_p_error": float(np.mean(p)) if p else math.nan,
         "online_accuracy": float(np.mean(correct)) if correct else math.nan,
         "w_hf": feedback[-1].get("w_hf", math.nan),
+        "grasp_steps": sum(bool(s["info"]["grasped"]) for s in steps),
+        "max_can_lift": max(s["info"]["can_pos"][2] for s in steps) - steps[0]["info"]["can_pos"][2],
     }
 
 
@@ -293,7 +298,8 @@ class Run:
                     run.episodes.append(row)
                     self.steps = []
                     outcome = "success" if row["success"] else "no success"
-                    progress.describe(f"SAC {config.reward} ep {row['episode']}: {row['return']:.1f}, {outcome}")
+                    held = f", held {row['grasp_steps']}, lifted {100 * row['max_can_lift']:.0f} cm" if row["grasp_steps"] else ""
+                    progress.describe(f"SAC {config.reward} ep {row['episode']}: {row['return']:.1f}, {outcome}{held}")
                 progress.advance()
                 if on_step is not None:
                     on_step(step)
