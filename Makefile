@@ -20,6 +20,8 @@ DEMO_STORE ?= artifacts-demo
 SUBJECTS ?= 1 2 3 4 5 6 7 8 9 10 11 12
 SEEDS ?= 0 1 2 3 4
 WEIGHTS ?= 0.1 0.4 0.7
+# Worker processes for the protocol's evaluation (one per core; the results do not depend on it).
+JOBS ?= $(shell nproc 2>/dev/null || echo 1)
 export RLIHF_STORE := $(STORE)
 
 .PHONY: install test demo reproduce bench clean
@@ -63,7 +65,7 @@ reproduce: $(STAMP)
 	    $(BIN)/rlihf train --reward rlihf --subject $$s --seed $$seed --w-hf $$w || exit 1; \
 	  done; done; \
 	done
-	$(BIN)/rlihf evaluate
+	$(BIN)/rlihf evaluate --jobs $(JOBS)
 	$(BIN)/rlihf evaluate --policy expert --policy random
 	$(BIN)/rlihf report --out report/thesis
 	@echo "report: $(CURDIR)/report/thesis/report.html"
@@ -73,6 +75,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_decoder.py
 	$(BIN)/python benchmarks/bench_env.py
 	$(BIN)/python benchmarks/bench_train.py
+	$(BIN)/python benchmarks/bench_evaluate.py
 
 clean:
 	rm -rf $(VENV) .pytest_cache build src/*.egg-info

@@ -8,6 +8,7 @@ import pytest
 from rlihf_cli.artefacts import Evaluation
 from rlihf_cli.rl.evaluate import EvaluationConfig, evaluate_policy, evaluate_reference
 from rlihf_cli.rl.train import SACSettings, TrainConfig, run
+from rlihf_cli.progress import Silent
 from rlihf_cli.sim import metrics
 from rlihf_cli.sim.env import TaskConfig
 from rlihf_cli.sim.scene import SceneConfig
@@ -64,7 +65,28 @@ def test_evaluate_command_prints_one_key_per_policy_and_refuses_bad_input(traine
         (("--store", store.root, "--policy", "ffffffff"), "ffffffff"),
         (("--store", empty), "no policy artefacts"),
         (("--store", store.root, "--policy", "oracle"), "oracle"),
+        (("--store", store.root, "--jobs", "0"), "--jobs"),
     ]:
         code, out, err = cli("evaluate", *args, "--quiet")
         assert code == 2 and fragment in err and out == "", (args, err)
     assert not empty.exists() or Store(empty).manifests() == []
+
+
+def test_worker_processes_give_the_same_rollouts_as_one_process(trained, tmp_path):
+    from rlihf_cli.rl.evaluate import _evaluate
+    from rlihf_cli.sim.observer import ObserverConfig
+
+    store, policy = trained
+    targets = [(step, str(path)) for step, path in policy.checkpoints()] + [(0, "random")]
+    outputs = {}
+    for jobs in (1, 2):
+        staging = tmp_path / f"jobs{jobs}"
+        staging.mkdir()
+        summary = _evaluate(targets, SHORT_TASK, EvaluationConfig(rollouts=2), ObserverConfig(), Silent(), "test", staging, jobs)
+        with np.load(staging / Evaluation.TRAJECTORIES) as npz:
+            outputs[jobs] = ((staging / Evaluation.ROLLOUTS).read_text(), {k: npz[k] for k in npz.files}, summary)
+    (rows1, arrays1, summary1), (rows2, arrays2, summary2) = outputs[1], outputs[2]
+    assert rows1 == rows2 and summary1 == summary2
+    assert arrays1.keys() == arrays2.keys() and len(arrays1) == 2 * 2 * len(targets)
+    assert all(np.array_equal(arrays1[k], arrays2[k]) for k in arrays1)
+    assert not np.array_equal(arrays1["step_100_rollout_0_eef"], arrays1["step_100_rollout_1_eef"])  # the seeds differ

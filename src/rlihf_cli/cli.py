@@ -325,6 +325,7 @@ def evaluate(
     policy: Annotated[Optional[list[str]], typer.Option("--policy", help="Policy key or prefix, or expert / random; repeatable. Default: every policy in the store.")] = None,
     rollouts: Annotated[int, typer.Option(help="Rollouts per checkpoint (deterministic policy).")] = 5,
     seed_base: Annotated[int, typer.Option(help="Rollout i starts from seed seed_base + i, apart from training seeds.")] = 1_000_000,
+    jobs: Annotated[int, typer.Option(help="Worker processes rolling out a policy's checkpoints at once (the results do not depend on it).")] = 1,
     store: StoreOption = DEFAULT_ROOT,
     quiet: QuietOption = False,
 ) -> None:
@@ -335,6 +336,8 @@ def evaluate(
     s = Store(store)
     config = stage.EvaluationConfig(rollouts=rollouts, seed_base=seed_base)
     config.check()
+    if jobs < 1:
+        raise BadInput(f"--jobs must be at least 1, not {jobs}.")
     names = policy or [m["key"] for m in s.manifests(Policy.kind)]
     if not names:
         raise BadInput(f"store '{s.root}' has no policy artefacts; run `rlihf train` first or pass --policy expert.")
@@ -345,7 +348,7 @@ def evaluate(
             if isinstance(target, str):
                 evaluations.append(stage.evaluate_reference(target, s, config, progress=progress))
             else:
-                evaluations.append(stage.evaluate_policy(target, s, config, progress=progress))
+                evaluations.append(stage.evaluate_policy(target, s, config, progress=progress, jobs=jobs))
     if not quiet:
         table = Table(title=f"evaluations ({rollouts} rollouts per checkpoint, unified reward)")
         for column in ("evaluation", "policy", "reward", "subj.", "seed", "ckpts", "success", "return"):

@@ -48,28 +48,84 @@ def sb3_policy(model):
     return lambda env, seed: (lambda observation: model.predict(observation, deterministic=True)[0])
 
 
+def _policy_factory(target: str):
+    """``target``: a reference policy's name or the path of an SB3 checkpoint."""
+    if target in POLICIES:
+        return POLICIES[target]
+    from stable_baselines3 import SAC
+
+    return sb3_policy(SAC.load(target, device="cpu"))
+
+
 def _row(step: int, index: int, episode: Episode) -> dict:
     summary = episode.summary()
     return {"step": step, "rollout": index, **{c: summary[c] for c in ROLLOUT_COLUMNS if c in summary}}
 
 
-def _evaluate(targets: list[tuple[int, object]], task: TaskConfig, config: EvaluationConfig, observer: ObserverConfig,
-              progress: Progress, label: str, staging: Path) -> dict:
-    """Roll out each (step, policy factory) ``rollouts`` times; write rollouts.csv and trajectories.npz."""
-    env = make_env(task)
+def _roll_out_checkpoint(env, step: int, target: str, config: EvaluationConfig, observer: ObserverConfig,
+                         progress: Progress) -> tuple[list[dict], dict[str, np.ndarray]]:
+    """The ``rollouts`` episodes of one checkpoint: their rows and end-effector trajectories."""
+    factory = _policy_factory(target)
+    horizon = env.unwrapped.config.scene.horizon
+    rows, trajectories = [], {}
+    for i in range(config.rollouts):
+        episode = rollout(env, factory, config.seed_base + i, observer, progress)
+        progress.advance(horizon - episode.steps)
+        rows.append(_row(step, i, episode))
+        trajectories[f"step_{step}_rollout_{i}_eef"] = episode.eef.astype(np.float32)
+        trajectories[f"step_{step}_rollout_{i}_ideal"] = episode.ideal.astype(np.float32)
+    return rows, trajectories
+
+
+_worker_env = None
+
+
+def _start_worker(task: dict) -> None:
+    global _worker_env
+    import torch
+
+    torch.set_num_threads(1)  # the workers share the cores between them
+    _worker_env = make_env(TaskConfig.from_dict(task))
+
+
+def _worker_checkpoint(step: int, target: str, config: EvaluationConfig, observer: ObserverConfig):
+    return _roll_out_checkpoint(_worker_env, step, target, config, observer, Silent())
+
+
+def _evaluate(targets: list[tuple[int, str]], task: TaskConfig, config: EvaluationConfig, observer: ObserverConfig,
+              progress: Progress, label: str, staging: Path, jobs: int = 1) -> dict:
+    """Roll out each (step, policy) ``rollouts`` times; write rollouts.csv and trajectories.npz.
+
+    With ``jobs`` > 1 the checkpoints are rolled out in that many worker processes. Every
+    rollout starts from its own seed in a reset environment, so the results do not depend on
+    ``jobs`` (tested); the progress bar then moves once per finished checkpoint.
+    """
     horizon = task.scene.horizon
     progress.start(f"evaluate {label}", len(targets) * config.rollouts * horizon, unit="steps")
-    rows, trajectories = [], {}
-    try:
-        for step, factory in targets:
-            for i in range(config.rollouts):
-                episode = rollout(env, factory, config.seed_base + i, observer, progress)
-                progress.advance(horizon - episode.steps)
-                rows.append(_row(step, i, episode))
-                trajectories[f"step_{step}_rollout_{i}_eef"] = episode.eef.astype(np.float32)
-                trajectories[f"step_{step}_rollout_{i}_ideal"] = episode.ideal.astype(np.float32)
-    finally:
-        env.close()
+    results = []
+    if jobs <= 1 or len(targets) <= 1:
+        env = make_env(task)
+        try:
+            results = [_roll_out_checkpoint(env, step, target, config, observer, progress) for step, target in targets]
+        finally:
+            env.close()
+    else:
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+
+        context = multiprocessing.get_context("spawn")  # no forked copies of torch's or MuJoCo's threads
+        with ProcessPoolExecutor(min(jobs, len(targets)), mp_context=context, initializer=_start_worker,
+                                 initargs=(task.to_dict(),)) as pool:
+            futures = [pool.submit(_worker_checkpoint, step, target, config, observer) for step, target in targets]
+            try:
+                for future in futures:
+                    results.append(future.result())
+                    progress.advance(config.rollouts * horizon)
+            except BaseException:
+                pool.shutdown(cancel_futures=True)
+                raise
+    rows = [row for checkpoint_rows, _ in results for row in checkpoint_rows]
+    trajectories = {name: array for _, arrays in results for name, array in arrays.items()}
     with open(staging / Evaluation.ROLLOUTS, "w", newline="") as fh:
         writer = csv.DictWriter(fh, fieldnames=ROLLOUT_COLUMNS)
         writer.writeheader()
@@ -78,7 +134,8 @@ def _evaluate(targets: list[tuple[int, object]], task: TaskConfig, config: Evalu
     return Evaluation.summarise(rows)
 
 
-def evaluate_policy(policy: Policy, store: Store, config: EvaluationConfig, progress: Progress | None = None) -> Evaluation:
+def evaluate_policy(policy: Policy, store: Store, config: EvaluationConfig, progress: Progress | None = None,
+                    jobs: int = 1) -> Evaluation:
     """Every checkpoint of a trained policy -> an Evaluation artefact (a cache hit if done before)."""
     progress = progress or Silent()
     config.check()
@@ -86,8 +143,8 @@ def evaluate_policy(policy: Policy, store: Store, config: EvaluationConfig, prog
     observer = ObserverConfig(**policy.config["observer"])
 
     def build(staging: Path, work: Path) -> dict:
-        targets = [(step, sb3_policy(policy.load_model(path))) for step, path in policy.checkpoints()]
-        return _evaluate(targets, task, config, observer, progress, f"policy {policy.key[:12]}", staging) | {
+        targets = [(step, str(path)) for step, path in policy.checkpoints()]
+        return _evaluate(targets, task, config, observer, progress, f"policy {policy.key[:12]}", staging, jobs) | {
             "policy": policy.key, "reward": policy.config["reward"], "subject": policy.config.get("subject"),
             "seed": policy.config["seed"], "w_hf": policy.config.get("w_hf"),
         }
@@ -106,7 +163,7 @@ def evaluate_reference(name: str, store: Store, config: EvaluationConfig, task: 
     task = task or TaskConfig()
 
     def build(staging: Path, work: Path) -> dict:
-        return _evaluate([(0, POLICIES[name])], task, config, ObserverConfig(), progress, name, staging) | {"policy": name, "reward": name}
+        return _evaluate([(0, name)], task, config, ObserverConfig(), progress, name, staging) | {"policy": name, "reward": name}
 
     key_config = asdict(config) | {"reference": name, "task": task.to_dict()}
     directory, reused = store.produce(Evaluation.kind, Evaluation.schema_version, key_config, {}, build)
