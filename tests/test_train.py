@@ -247,6 +247,7 @@ def test_bad_training_input_exits_2_and_stores_nothing(eeg_store, cli, tmp_path)
         (["--reward", "rlihf", "--subject", "2", "--feedback", "psychic"], "--feedback"),
         (["--reward", "sparse", "--shaping", "reach_weight=0.1"], "does not apply to --reward sparse"),
         (["--reward", "dense", "--shaping", "lift_share=2"], "--shaping lift_share must be"),
+        (["--reward", "dense", "--demos", "-1"], "--demos"),
     ]
     for args, fragment in cases:
         code, out, err = cli(*base, *args)
@@ -254,3 +255,42 @@ def test_bad_training_input_exits_2_and_stores_nothing(eeg_store, cli, tmp_path)
         assert fragment in err, (fragment, err)
         assert out == ""
     assert store.manifests("policy") == [] and other.manifests() == []
+
+
+# -- expert demonstrations ----------------------------------------------------------------------------
+
+
+def test_expert_demos_fill_the_replay_buffer_with_the_experts_own_transitions(tmp_path):
+    from rlihf_cli.rl.demos import demo_seed
+    from rlihf_cli.rl.train import Run
+    from rlihf_cli.sim.rollout import expert_policy, rollout
+
+    def demo_run(horizon):
+        task = TaskConfig(scene=SceneConfig(horizon=horizon))
+        config = TrainConfig(reward="dense", steps=200, eval_every=100, task=task,
+                             sac=SACSettings(learning_starts=50, batch_size=32, net_arch=(32, 32), demos=2))
+        training = Run(config, tmp_path / f"work{horizon}", None, threads=1, tensorboard=None)
+        return task, training, training.model()
+
+    task, training, model = demo_run(400)
+    buffer, n = model.replay_buffer, training.demos["transitions"]
+    assert training.demos["successes"] == 2 and buffer.pos == n and buffer.buffer_size == 200 + 2 * 400
+    assert training.env.steps == 0  # demos are not training steps
+    env = make_env(task)
+    expected = [rollout(env, expert_policy, demo_seed(0, i)) for i in range(2)]
+    env.close()
+    rewards = np.concatenate([e.rewards["dense"] for e in expected])
+    assert n == len(rewards) and np.allclose(buffer.rewards[:n, 0], rewards, atol=1e-5)
+    ends = np.cumsum([e.steps for e in expected]) - 1
+    assert np.flatnonzero(buffer.dones[:n, 0]).tolist() == ends.tolist() and not buffer.timeouts[:n].any()
+    # a demo cut off by the horizon is a truncation, not a terminal state
+    _, short, model = demo_run(100)
+    assert short.demos == {"episodes": 2, "transitions": 200, "successes": 0}
+    assert model.replay_buffer.timeouts[[99, 199], 0].all() and model.replay_buffer.dones[[99, 199], 0].all()
+    assert model.replay_buffer.dones[:200, 0].sum() == 2
+
+
+def test_demos_name_the_run_only_when_used():
+    plain = TrainConfig(reward="sparse").as_key_config()
+    assert "demos" not in plain["sac"]  # keys of runs made before the option existed stay as they were
+    assert TrainConfig(reward="sparse", sac=SACSettings(demos=5)).as_key_config()["sac"]["demos"] == 5

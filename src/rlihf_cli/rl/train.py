@@ -24,6 +24,7 @@ import numpy as np
 from rlihf_cli.artefacts import Decoder, EpochSet, Policy, match_subject
 from rlihf_cli.errors import BadInput
 from rlihf_cli.progress import Progress, Silent
+from rlihf_cli.rl.demos import add_expert_demos
 from rlihf_cli.rl.feedback import FEEDBACK_MODES, SCHEDULES, EpochSampler, LookupFeedback, StreamingFeedback, WeightSchedule
 from rlihf_cli.rl.reward import TRAINING_REWARDS, TrainingReward
 from rlihf_cli.sim.env import TaskConfig, make_env
@@ -56,12 +57,15 @@ class SACSettings:
     """Entropy coefficient: 'auto' (learned, SB3's default), 'auto_0.1' (learned from 0.1) or a number."""
     net_arch: tuple[int, ...] = (256, 256)
     """Hidden layers of actor and critics."""
+    demos: int = 0
+    """Scripted-expert episodes put into the replay buffer before learning (rl/demos.py); 0: SAC alone."""
 
-    def sb3_kwargs(self, steps: int) -> dict:
+    def sb3_kwargs(self, transitions: int) -> dict:
+        """SAC's keyword arguments; ``transitions``: what the whole run puts into the buffer."""
         ent = self.ent_coef if self.ent_coef.startswith("auto") else float(self.ent_coef)
         return {
             "learning_rate": self.learning_rate,
-            "buffer_size": self.buffer_size or steps,
+            "buffer_size": self.buffer_size or transitions,
             "batch_size": self.batch_size,
             "tau": self.tau,
             "gamma": self.gamma,
@@ -112,6 +116,8 @@ class TrainConfig:
             raise BadInput("--w-hf-schedule linear needs --w-hf-end, the weight at the end of training.")
         if self.sac.learning_rate <= 0 or self.sac.batch_size < 1 or not 0 < self.sac.gamma <= 1 or not 0 < self.sac.tau <= 1:
             raise BadInput("SAC settings out of range: --lr and --batch-size must be positive, --gamma and --tau in (0, 1].")
+        if self.sac.demos < 0:
+            raise BadInput(f"--demos must be 0 or more expert episodes, not {self.sac.demos}.")
         if self.sac.ent_coef != "auto" and not self.sac.ent_coef.startswith("auto_"):
             try:
                 float(self.sac.ent_coef)
@@ -121,6 +127,8 @@ class TrainConfig:
     def as_key_config(self) -> dict:
         """The config that names the artefact: the feedback weights only where they matter."""
         config = asdict(self)
+        if not self.sac.demos:  # runs without demonstrations keep the keys they had before the option existed
+            del config["sac"]["demos"]
         if self.reward != "dense":  # so that a change to the shaping keeps sparse and RLIHF runs cached
             config["task"]["rewards"] = {k: v for k, v in config["task"]["rewards"].items() if k not in DENSE_ONLY_FIELDS}
         if self.reward != "rlihf":
@@ -228,6 +236,7 @@ class Run:
         self.tally = FeedbackTally()
         self.wall_time = 0.0
         self.checkpoint_time = 0.0  # seconds spent writing checkpoints in this process
+        self.demos: dict | None = None  # what add_expert_demos put into the replay buffer
 
     @property
     def resumed_from(self) -> int:
@@ -247,10 +256,17 @@ class Run:
                 self.env.feedback.restore(self.state["feedback"])
             self.tally = FeedbackTally(self.state["tally"])
             self.wall_time = float(self.state["wall_time_s"])
+            self.demos = self.state.get("demos")
             self.episodes = [r for r in self.episodes if int(r["end_step"]) <= step]
             model.set_random_seed(self.config.seed + step)  # the resumed part is seeded too
             return model
-        return SAC("MlpPolicy", self.env, seed=self.config.seed, verbose=0, tensorboard_log=tensorboard, **self.config.sac.sb3_kwargs(self.config.steps))
+        config = self.config
+        capacity = config.steps + config.sac.demos * config.task.scene.horizon
+        model = SAC("MlpPolicy", self.env, seed=config.seed, verbose=0, tensorboard_log=tensorboard, **config.sac.sb3_kwargs(capacity))
+        if config.sac.demos:
+            self.demos = add_expert_demos(model, self.env, config.sac.demos, config.seed)
+            self.env.steps = 0  # the w_hf schedule's clock counts training steps only
+        return model
 
     def checkpoint(self, model, step: int, started: float) -> None:
         self.checkpoints.mkdir(parents=True, exist_ok=True)
@@ -264,6 +280,7 @@ class Run:
             "feedback": self.env.feedback.state() if self.env.feedback is not None else None,
             "tally": self.tally.counts,
             "wall_time_s": self.wall_time + (time.perf_counter() - started),
+            "demos": self.demos,
         }
         with replace_atomically(self.state_path) as tmp:
             tmp.write_text(json.dumps(state))
@@ -336,6 +353,7 @@ class Run:
             "checkpoint_time_s": round(self.checkpoint_time, 2),
             "threads": self.threads,
             "online_accuracy": feedback["online_accuracy"] if feedback else None,
+            "demos": self.demos,
         }
 
 
