@@ -295,6 +295,9 @@ class Run:
         remaining = config.steps - self.resumed_from
         if self.resumed_from:
             progress.note(f"resuming from the checkpoint at step {self.resumed_from} ({len(self.episodes)} episodes logged)")
+        elif self.demos:
+            d = self.demos
+            progress.note(f"replay buffer starts with {d['episodes']} expert episodes ({d['transitions']} transitions, {d['successes']} placed the can)")
         progress.start(f"SAC {config.reward}", config.steps, unit="steps", done=self.resumed_from)
         started = time.perf_counter()
 
