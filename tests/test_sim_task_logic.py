@@ -156,10 +156,22 @@ def test_lifting_pays_its_share_of_the_carry_stage():
     assert np.all(np.diff(heights) == pytest.approx(0.6 * 0.4 / 4))
 
 
+def test_coming_down_over_the_cans_axis_pays_more_than_beside_it():
+    can = np.array([0.0, 0.0, 0.0])
+    above, beside = state([0, 0, 0.055], can=can), state([0.02, 0, math.sqrt(0.055**2 - 0.02**2)], can=can)  # both 5.5 cm from the can
+    assert np.linalg.norm(beside.eef - can) == pytest.approx(0.055)
+    ratio = shaping(beside, PATH, REWARDS) / shaping(above, PATH, REWARDS)
+    on_path = lambda s: 0.5 + 0.5 * math.exp(-((s.deviation / 0.05) ** 2))
+    assert ratio == pytest.approx((0.5 + 0.5 * (1 - math.tanh(50 * 0.02))) * on_path(beside) / on_path(above), rel=1e-3)
+    assert ratio < 0.7
+    plain = RewardConfig(centring_scale=None)
+    assert shaping(beside, PATH, plain) / shaping(above, PATH, plain) == pytest.approx(on_path(beside) / on_path(above), rel=1e-3)
+
+
 def test_touching_the_can_off_centre_is_not_paid_as_holding_it():
     can = np.array([0.0, 0.0, 0.0])
     rim = state([0.04, 0, 0.0], can=can, grasped=True)  # both finger groups touch, gripper 4 cm off the axis
-    reach_pay = 0.3 * (2 - math.tanh(2 * 0.04) - math.tanh(10 * 0.04)) / 2
+    reach_pay = 0.3 * (2 - math.tanh(2 * 0.04) - math.tanh(10 * 0.04)) / 2 * (0.5 + 0.5 * (1 - math.tanh(50 * 0.04)))
     assert shaping(rim, PATH, REWARDS) == pytest.approx(reach_pay * (0.5 + 0.5 * math.exp(-((rim.deviation / 0.05) ** 2))))
     centred = state([0.01, 0, 0.0], can=can, grasped=True)
     assert shaping(centred, PATH, REWARDS) >= REWARDS.grasp_weight
@@ -169,10 +181,11 @@ def test_touching_the_can_off_centre_is_not_paid_as_holding_it():
 def test_shaping_settings_from_the_command_line():
     from rlihf_cli.sim.rewards import with_shaping
 
-    config = with_shaping(REWARDS, ["reach_weight=0.1", "reach_scales=2,5", "lift_share=none", "grasp_distance=0.02"])
+    config = with_shaping(REWARDS, ["reach_weight=0.1", "reach_scales=2,5", "lift_share=none", "grasp_distance=0.02", "centring_scale=none"])
     assert (config.reach_weight, config.reach_scales, config.lift_share, config.grasp_distance) == (0.1, (2.0, 5.0), None, 0.02)
+    assert config.centring_scale is None
     assert config.success_bonus == REWARDS.success_bonus
-    for bad, named in [("reach_weight=1.5", "reach_weight"), ("success_bonus=3", "NAME one of"), ("grasp_distance=-1", "grasp_distance"),
+    for bad, named in [("reach_weight=1.5", "reach_weight"), ("success_bonus=3", "NAME one of"), ("grasp_distance=-1", "grasp_distance"), ("centring_scale=0", "centring_scale"),
                        ("reach_scales=2,x", "reach_scales"), ("lift_share", "NAME one of"), ("grasp_weight=none", "grasp_weight")]:
         with pytest.raises(ValueError, match=named):
             with_shaping(REWARDS, [bad])
@@ -213,7 +226,7 @@ def test_task_config_round_trips_through_json_and_reads_configs_recorded_before_
     config = TaskConfig()
     assert TaskConfig.from_dict(json.loads(json.dumps(config.to_dict()))) == config
     old = json.loads(json.dumps(config.to_dict()))
-    for name in ("reach_scales", "lift_share", "grasp_distance"):
+    for name in ("reach_scales", "centring_scale", "lift_share", "grasp_distance"):
         del old["rewards"][name]
     recorded = TaskConfig.from_dict(old).rewards  # what those runs were trained with
-    assert (recorded.reach_scales, recorded.lift_share, recorded.grasp_distance) == ((2.0,), None, None)
+    assert (recorded.reach_scales, recorded.centring_scale, recorded.lift_share, recorded.grasp_distance) == ((2.0,), None, None, None)

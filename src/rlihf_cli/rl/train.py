@@ -318,7 +318,7 @@ class Run:
                     run.episodes.append(row)
                     self.steps = []
                     outcome = "success" if row["success"] else "no success"
-                    held = f", held {row['grasp_steps']}, lifted {100 * row['max_can_lift']:.0f} cm" if row["grasp_steps"] else ""
+                    held = f", grasped {row['grasp_steps']} steps, lifted {100 * row['max_can_lift']:.0f} cm" if row["grasp_steps"] else ""
                     progress.describe(f"SAC {config.reward} ep {row['episode']}: {row['return']:.1f}, {outcome}{held}")
                 progress.advance()
                 if on_step is not None:

@@ -46,6 +46,7 @@ class TaskConfig:
         rewards = dict(data["rewards"])
         # Recorded before these fields existed: what those runs were trained with.
         rewards["reach_scales"] = tuple(rewards.get("reach_scales", (2.0,)))
+        rewards.setdefault("centring_scale", None)
         rewards.setdefault("lift_share", None)
         rewards.setdefault("grasp_distance", None)
         return cls(

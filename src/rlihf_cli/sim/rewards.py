@@ -9,13 +9,15 @@ along it (the carry part counts only while the can is grasped), ``phi = s / L``.
 
 - **sparse**: ``r = B * success - C * contact``.
 - **dense** (training): ``r = sparse + h`` with the staged shaping
-  ``h = W_r * R(|e - c|) * (0.5 + 0.5 a)`` before the can is held, with the reach term
-  ``R(d) = mean over k in (2, 10) of (1 - tanh(k d))``, and
+  ``h = W_r * R(|e - c|) * K(|e_xy - c_xy|) * (0.5 + 0.5 a)`` before the can is held, with
+  the reach term ``R(d) = mean over k in (2, 10) of (1 - tanh(k d))``, the centring term
+  ``K(x) = 0.5 + 0.5 * (1 - tanh(50 x))``, and
   ``h = W_g + (1 - W_g) * F(s) * (0.5 + 0.5 a)`` while it is held, so
   ``0 <= h <= 1``: reach the can, grasp it, lift it, carry it along the path, lower it onto
   the goal. The reach term's slow half (k = 2, still 0.17 at 60 cm) pays for moving toward
   the can from anywhere in the workspace; its steep half (k = 10, robosuite's Lift) pays for
-  the last centimetres, where the grasp is. ``F`` is the carry progress in [0, 1]: the lift
+  the last centimetres, where the grasp is. The centring term pays for coming down over the
+  can's axis: 1-2 cm off it, Jaco's half-open fingers land on the can's rim. ``F`` is the carry progress in [0, 1]: the lift
   (the carry part's first, vertical segment) earns the share ``lift_share`` of it, the rest of
   the carry part the remainder, each in proportion to arc length. The can counts as held
   when the grasp check finds both finger groups on it and the gripper's centre is within
@@ -40,7 +42,7 @@ if TYPE_CHECKING:
     from rlihf_cli.sim.path import IdealPath
 
 REWARD_MODES = ("sparse", "dense", "unified")
-DENSE_ONLY_FIELDS = ("reach_scales", "reach_weight", "grasp_weight", "lift_share", "grasp_distance")
+DENSE_ONLY_FIELDS = ("reach_scales", "reach_weight", "centring_scale", "grasp_weight", "lift_share", "grasp_distance")
 """RewardConfig fields that only the dense shaping reads: they do not name sparse or RLIHF runs."""
 
 
@@ -59,6 +61,11 @@ class RewardConfig:
     success by 150k steps: the grasps do not hold through the lift."""
     reach_weight: float = 0.3
     """W_r: what the reach stage pays at most per step."""
+    centring_scale: float | None = 50.0
+    """k in the centring term ``K(x) = 0.5 + 0.5 (1 - tanh(k x))`` of the horizontal offset x from
+    the can's axis (1/metres); None: no centring term. Without it, dense SAC's policy came down
+    5 cm above the can, 0.6-2 cm off its axis, from 40k to 80k steps: the fingers stood on the
+    rim, and centring would have raised the reach pay by under 0.005 per step."""
     grasp_weight: float = 0.4
     """W_g: what holding the can pays per step before any carry progress."""
     lift_share: float | None = 0.4
@@ -94,17 +101,18 @@ def with_shaping(config: RewardConfig, settings: list[str]) -> RewardConfig:
             if name == "reach_scales":
                 value = tuple(float(k) for k in text.split(","))
                 valid = all(k > 0 for k in value)
-            elif text.lower() == "none" and name in ("lift_share", "grasp_distance"):
+            elif text.lower() == "none" and name in ("centring_scale", "lift_share", "grasp_distance"):
                 value, valid = None, True
             else:
                 value = float(text)
-                valid = value > 0 if name == "grasp_distance" else 0 <= value <= 1
+                valid = value > 0 if name in ("centring_scale", "grasp_distance") else 0 <= value <= 1
         except ValueError:
             valid = False
         if not valid:
             allowed = {
                 "reach_scales": "positive numbers separated by commas",
                 "grasp_distance": "a positive distance in metres or none",
+                "centring_scale": "a positive number or none",
                 "lift_share": "a number in [0, 1] or none",
             }.get(name, "a number in [0, 1]")
             raise ValueError(f"--shaping {name} must be {allowed}, not {text!r}.")
@@ -147,6 +155,9 @@ def shaping(state: TaskState, path: IdealPath, config: RewardConfig) -> float:
     if not held(state, config):
         distance = float(np.linalg.norm(state.eef - state.can))
         reach = float(np.mean([1.0 - np.tanh(k * distance) for k in config.reach_scales]))
+        if config.centring_scale is not None:
+            offset = float(np.linalg.norm(state.eef[:2] - state.can[:2]))
+            reach *= 0.5 + 0.5 * (1.0 - np.tanh(config.centring_scale * offset))
         return float(config.reach_weight * reach * on_path)
     fraction = carry_fraction(state.progress, path, config.lift_share)
     return float(config.grasp_weight + (1.0 - config.grasp_weight) * fraction * on_path)
