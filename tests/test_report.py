@@ -109,3 +109,19 @@ def test_report_refuses_to_pool_different_training_settings_or_a_policy_evaluate
     check_comparable(seeds + [_fake_run("c" * 64, "e3" * 32, reward="sparse", task={"rewards": {"reach_scales": [2.0]}})])  # another condition
     with pytest.raises(BadInput, match=r"policy aaaaaaaa has 2 evaluations \(e1e1e1e1, e4e4e4e4\)"):
         check_comparable(seeds + [_fake_run("a" * 64, "e4" * 32)])
+
+
+def test_settings_recorded_before_a_field_existed_compare_as_what_those_runs_used():
+    from rlihf_cli.errors import BadInput
+    from rlihf_cli.report.results import check_comparable
+
+    old = _fake_run("a" * 64, "e1" * 32, seed=0)  # no sac.demos, no centring_scale, lift_share, grasp_distance
+    check_comparable([old, _fake_run("b" * 64, "e2" * 32, seed=1, sac={"demos": 0})])
+    with pytest.raises(BadInput, match=r"differ in sac\.demos"):
+        check_comparable([old, _fake_run("b" * 64, "e2" * 32, seed=1, sac={"demos": 20})])
+    new_shaping = {"rewards": {"reach_scales": [2.0, 10.0], "centring_scale": 50.0, "lift_share": 0.4, "grasp_distance": 0.03}}
+    with pytest.raises(BadInput, match=r"differ in task\.rewards\.centring_scale, task\.rewards\.grasp_distance, task\.rewards\.lift_share"):
+        check_comparable([old, _fake_run("b" * 64, "e2" * 32, seed=1, task=new_shaping)])
+    # the shaping does not shape sparse runs: older and newer sparse runs are one condition
+    check_comparable([_fake_run("c" * 64, "e3" * 32, reward="sparse", seed=0),
+                      _fake_run("d" * 64, "e4" * 32, reward="sparse", seed=1, task=new_shaping)])

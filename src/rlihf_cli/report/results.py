@@ -14,6 +14,7 @@ import numpy as np
 from rlihf_cli.artefacts import Evaluation, Policy
 from rlihf_cli.errors import BadInput
 from rlihf_cli.report.stats import PHASES, Comparison, compare, mean_std, run_phase_values
+from rlihf_cli.sim.rewards import DENSE_ONLY_FIELDS, RECORDED_BEFORE
 from rlihf_cli.store import Store
 
 TABLE_METRICS = (("success", "success rate"), ("path_efficiency", "path efficiency"), ("path_deviation", "path deviation (m)"))
@@ -93,6 +94,19 @@ def _flat(config: dict, prefix: str = "") -> dict:
     return flat
 
 
+def training_settings(config: dict) -> dict:
+    """A policy's recorded config, flat, as the settings that shaped its training: the shaping
+    only for dense runs, and fields recorded before they existed at what those runs used."""
+    recorded = dict(config, sac={"demos": 0} | config.get("sac", {}))
+    task = config.get("task", {})
+    if config.get("reward") == "dense":
+        rewards = {k: list(v) if isinstance(v, tuple) else v for k, v in RECORDED_BEFORE.items()} | task.get("rewards", {})
+    else:
+        rewards = {k: v for k, v in task.get("rewards", {}).items() if k not in DENSE_ONLY_FIELDS}
+    recorded["task"] = dict(task, rewards=rewards)
+    return {k: v for k, v in _flat(recorded).items() if k not in REPLICATE_FIELDS}
+
+
 def check_comparable(runs: list[Run]) -> None:
     """Refuse to pool what is not one condition: a policy evaluated twice, or runs of one
     condition trained with different settings (say, two dense-reward variants in one store)."""
@@ -106,7 +120,7 @@ def check_comparable(runs: list[Run]) -> None:
     for r in runs:
         if r.policy is None:
             continue
-        flat = {k: v for k, v in _flat(r.policy.config).items() if k not in REPLICATE_FIELDS}
+        flat = training_settings(r.policy.config)
         first, first_flat = first_of.setdefault(r.condition, (r, flat))
         differing = sorted(k for k in flat.keys() | first_flat.keys() if flat.get(k) != first_flat.get(k))
         if differing:

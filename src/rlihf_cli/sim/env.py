@@ -16,7 +16,7 @@ import gymnasium as gym
 import numpy as np
 
 from rlihf_cli.sim.path import IdealPath, PathConfig, clearances, ideal_path
-from rlihf_cli.sim.rewards import REWARD_MODES, RewardConfig, task_rewards
+from rlihf_cli.sim.rewards import RECORDED_BEFORE, REWARD_MODES, RewardConfig, task_rewards
 from rlihf_cli.sim.scene import TABLE_TOP, ObstaclePlacement, SceneConfig, geoms_bounds, make_task, obstacle_boxes
 
 ENV_ID = "rlihf/ClutteredPickPlace-v0"
@@ -44,11 +44,8 @@ class TaskConfig:
         for name in ("can_xy", "goal_xy"):
             scene[name] = tuple(scene[name])
         rewards = dict(data["rewards"])
-        # Recorded before these fields existed: what those runs were trained with.
-        rewards["reach_scales"] = tuple(rewards.get("reach_scales", (2.0,)))
-        rewards.setdefault("centring_scale", None)
-        rewards.setdefault("lift_share", None)
-        rewards.setdefault("grasp_distance", None)
+        rewards = RECORDED_BEFORE | rewards
+        rewards["reach_scales"] = tuple(rewards["reach_scales"])
         return cls(
             scene=SceneConfig(**scene), path=PathConfig(**data["path"]), rewards=RewardConfig(**rewards),
             rest_tolerance=data["rest_tolerance"],

@@ -44,6 +44,8 @@ if TYPE_CHECKING:
 REWARD_MODES = ("sparse", "dense", "unified")
 DENSE_ONLY_FIELDS = ("reach_scales", "reach_weight", "centring_scale", "grasp_weight", "lift_share", "grasp_distance")
 """RewardConfig fields that only the dense shaping reads: they do not name sparse or RLIHF runs."""
+RECORDED_BEFORE = {"reach_scales": (2.0,), "centring_scale": None, "lift_share": None, "grasp_distance": None}
+"""What runs whose configs were recorded before these fields existed were trained with."""
 
 
 @dataclass(frozen=True)
