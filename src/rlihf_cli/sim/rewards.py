@@ -59,21 +59,23 @@ class RewardConfig:
     """k: the reach term is the mean of ``1 - tanh(k d)`` over these. With (2,) alone, dense SAC's
     deterministic policy hovered 7-9 cm from the can at 80k steps (earning 0.25 of the 0.3 per
     step the reach stage pays) and made its first grasps in training only after 100k steps;
-    the steep k = 10 (robosuite Lift's) pays for closing in. Neither setting has yet produced a
-    success by 150k steps: the grasps do not hold through the lift."""
+    the steep k = 10 (robosuite Lift's) pays for closing in. No dense setting has yet produced a
+    success by 150k steps (see lift_share, grasp_distance and centring_scale)."""
     reach_weight: float = 0.3
     """W_r: what the reach stage pays at most per step."""
     centring_scale: float | None = 50.0
     """k in the centring term ``K(x) = 0.5 + 0.5 (1 - tanh(k x))`` of the horizontal offset x from
     the can's axis (1/metres); None: no centring term. Without it, dense SAC's policy came down
     5 cm above the can, 0.6-2 cm off its axis, from 40k to 80k steps: the fingers stood on the
-    rim, and centring would have raised the reach pay by under 0.005 per step."""
+    rim, and centring would have raised the reach pay by under 0.005 per step. With it, the
+    policy centred itself (0.6-1.6 cm off at 100k-110k) and still hovered 6 cm above the can."""
     grasp_weight: float = 0.4
     """W_g: what holding the can pays per step before any carry progress."""
     lift_share: float | None = 0.4
     """Share of the carry stage's pay earned by lifting the can to the transit height; None: in
     proportion to arc length along the whole carry part (0.19 of it in the default scene). At
-    that, lifting 1 cm earned under 0.01 per step and no run lifted the can by 150k steps."""
+    that, lifting 1 cm earned under 0.01 per step and no run lifted the can by 150k steps; at 0.4
+    (0.017 per cm) none did either: the runs since stop above the can, before the grasp."""
     grasp_distance: float | None = 0.03
     """Largest distance from the gripper's centre to the can's centre at which a grasp is paid
     as holding (metres; the scripted expert holds it at 0.013); None: any two-finger contact.
