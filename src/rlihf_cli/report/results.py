@@ -14,7 +14,7 @@ import numpy as np
 from rlihf_cli.artefacts import Evaluation, Policy
 from rlihf_cli.errors import BadInput
 from rlihf_cli.report.stats import PHASES, Comparison, compare, mean_std, run_phase_values
-from rlihf_cli.sim.rewards import DENSE_ONLY_FIELDS, RECORDED_BEFORE
+from rlihf_cli.sim.rewards import RECORDED_BEFORE, without_shaping
 from rlihf_cli.store import Store
 
 TABLE_METRICS = (("success", "success rate"), ("path_efficiency", "path efficiency"), ("path_deviation", "path deviation (m)"))
@@ -102,7 +102,7 @@ def training_settings(config: dict) -> dict:
     if config.get("reward") == "dense":
         rewards = {k: list(v) if isinstance(v, tuple) else v for k, v in RECORDED_BEFORE.items()} | task.get("rewards", {})
     else:
-        rewards = {k: v for k, v in task.get("rewards", {}).items() if k not in DENSE_ONLY_FIELDS}
+        rewards = without_shaping(task.get("rewards", {}))
     recorded["task"] = dict(task, rewards=rewards)
     return {k: v for k, v in _flat(recorded).items() if k not in REPLICATE_FIELDS}
 

@@ -29,7 +29,7 @@ from rlihf_cli.rl.feedback import FEEDBACK_MODES, SCHEDULES, EpochSampler, Looku
 from rlihf_cli.rl.reward import TRAINING_REWARDS, TrainingReward
 from rlihf_cli.sim.env import TaskConfig, make_env
 from rlihf_cli.sim.observer import ObserverConfig
-from rlihf_cli.sim.rewards import DENSE_ONLY_FIELDS
+from rlihf_cli.sim.rewards import without_shaping
 from rlihf_cli.store import Store, replace_atomically
 
 
@@ -130,7 +130,7 @@ class TrainConfig:
         if not self.sac.demos:  # runs without demonstrations keep the keys they had before the option existed
             del config["sac"]["demos"]
         if self.reward != "dense":  # so that a change to the shaping keeps sparse and RLIHF runs cached
-            config["task"]["rewards"] = {k: v for k, v in config["task"]["rewards"].items() if k not in DENSE_ONLY_FIELDS}
+            config["task"]["rewards"] = without_shaping(config["task"]["rewards"])
         if self.reward != "rlihf":
             config.update(w_hf=None, w_hf_schedule=None, w_hf_end=None)
         elif self.w_hf_schedule == "constant":

@@ -44,6 +44,13 @@ if TYPE_CHECKING:
 REWARD_MODES = ("sparse", "dense", "unified")
 DENSE_ONLY_FIELDS = ("reach_scales", "reach_weight", "centring_scale", "grasp_weight", "lift_share", "grasp_distance")
 """RewardConfig fields that only the dense shaping reads: they do not name sparse or RLIHF runs."""
+
+
+def without_shaping(rewards: dict) -> dict:
+    """A recorded reward config less the dense-only fields: what sparse and RLIHF runs read."""
+    return {k: v for k, v in rewards.items() if k not in DENSE_ONLY_FIELDS}
+
+
 RECORDED_BEFORE = {"reach_scales": (2.0,), "centring_scale": None, "lift_share": None, "grasp_distance": None}
 """What runs whose configs were recorded before these fields existed were trained with."""
 
