@@ -43,8 +43,7 @@ class TaskConfig:
         scene["obstacles"] = tuple(ObstaclePlacement(**o) for o in scene["obstacles"])
         for name in ("can_xy", "goal_xy"):
             scene[name] = tuple(scene[name])
-        rewards = dict(data["rewards"])
-        rewards = RECORDED_BEFORE | rewards
+        rewards = RECORDED_BEFORE | data["rewards"]
         rewards["reach_scales"] = tuple(rewards["reach_scales"])
         return cls(
             scene=SceneConfig(**scene), path=PathConfig(**data["path"]), rewards=RewardConfig(**rewards),

@@ -17,9 +17,10 @@ along it (the carry part counts only while the can is grasped), ``phi = s / L``.
   the goal. The reach term's slow half (k = 2, still 0.17 at 60 cm) pays for moving toward
   the can from anywhere in the workspace; its steep half (k = 10, robosuite's Lift) pays for
   the last centimetres, where the grasp is. The centring term pays for coming down over the
-  can's axis: 1-2 cm off it, Jaco's half-open fingers land on the can's rim. ``F`` is the carry progress in [0, 1]: the lift
-  (the carry part's first, vertical segment) earns the share ``lift_share`` of it, the rest of
-  the carry part the remainder, each in proportion to arc length. The can counts as held
+  can's axis: 1-2 cm off it, Jaco's half-open fingers land on the can's rim. ``F`` is the
+  carry progress in [0, 1]: the lift (the carry part's first, vertical segment) earns the
+  share ``lift_share`` of it, the rest of the carry part the remainder, each in proportion
+  to arc length. The can counts as held
   when the grasp check finds both finger groups on it and the gripper's centre is within
   ``grasp_distance`` of the can's centre, so touching its rim does not pay as a grasp.
   ``B`` exceeds what hovering just short of the goal could earn (``1 / (1 - gamma)`` = 100
@@ -42,8 +43,18 @@ if TYPE_CHECKING:
     from rlihf_cli.sim.path import IdealPath
 
 REWARD_MODES = ("sparse", "dense", "unified")
-DENSE_ONLY_FIELDS = ("reach_scales", "reach_weight", "centring_scale", "grasp_weight", "lift_share", "grasp_distance")
-"""RewardConfig fields that only the dense shaping reads: they do not name sparse or RLIHF runs."""
+_SHAPING_VALUES = {
+    # name: (is the number valid, may it be None, what the error message says is allowed)
+    "reach_scales": (lambda k: k > 0, False, "positive numbers separated by commas"),
+    "reach_weight": (lambda v: 0 <= v <= 1, False, "a number in [0, 1]"),
+    "centring_scale": (lambda v: v > 0, True, "a positive number or none"),
+    "grasp_weight": (lambda v: 0 <= v <= 1, False, "a number in [0, 1]"),
+    "lift_share": (lambda v: 0 <= v <= 1, True, "a number in [0, 1] or none"),
+    "grasp_distance": (lambda v: v > 0, True, "a positive distance in metres or none"),
+}
+"""The RewardConfig fields that only the dense shaping reads, and how ``--shaping`` reads each."""
+DENSE_ONLY_FIELDS = tuple(_SHAPING_VALUES)
+"""They do not name sparse or RLIHF runs."""
 
 
 def without_shaping(rewards: dict) -> dict:
@@ -106,26 +117,21 @@ def with_shaping(config: RewardConfig, settings: list[str]) -> RewardConfig:
     for item in settings:
         name, _, text = item.partition("=")
         name, text = name.strip(), text.strip()
-        if name not in DENSE_ONLY_FIELDS or not text:
+        if name not in _SHAPING_VALUES or not text:
             raise ValueError(f"--shaping takes NAME=VALUE with NAME one of {', '.join(DENSE_ONLY_FIELDS)}, not {item!r}.")
+        valid_number, may_be_none, allowed = _SHAPING_VALUES[name]
         try:
-            if name == "reach_scales":
-                value = tuple(float(k) for k in text.split(","))
-                valid = all(k > 0 for k in value)
-            elif text.lower() == "none" and name in ("centring_scale", "lift_share", "grasp_distance"):
+            if may_be_none and text.lower() == "none":
                 value, valid = None, True
+            elif name == "reach_scales":
+                value = tuple(float(k) for k in text.split(","))
+                valid = all(map(valid_number, value))
             else:
                 value = float(text)
-                valid = value > 0 if name in ("centring_scale", "grasp_distance") else 0 <= value <= 1
+                valid = valid_number(value)
         except ValueError:
             valid = False
         if not valid:
-            allowed = {
-                "reach_scales": "positive numbers separated by commas",
-                "grasp_distance": "a positive distance in metres or none",
-                "centring_scale": "a positive number or none",
-                "lift_share": "a number in [0, 1] or none",
-            }.get(name, "a number in [0, 1]")
             raise ValueError(f"--shaping {name} must be {allowed}, not {text!r}.")
         changes[name] = value
     return replace(config, **changes)
