@@ -119,6 +119,13 @@ def test_settings_recorded_before_a_field_existed_compare_as_what_those_runs_use
     check_comparable([old, _fake_run("b" * 64, "e2" * 32, seed=1, sac={"demos": 0})])
     with pytest.raises(BadInput, match=r"differ in sac\.demos"):
         check_comparable([old, _fake_run("b" * 64, "e2" * 32, seed=1, sac={"demos": 20})])
+    check_comparable([old, _fake_run("b" * 64, "e2" * 32, seed=1, sac={"demos": 0, "expert_starts": 0.0})])
+    with pytest.raises(BadInput, match=r"differ in sac\.expert_starts"):
+        check_comparable([old, _fake_run("b" * 64, "e2" * 32, seed=1, sac={"expert_starts": 0.5})])
+    # a scene recorded before impratio existed ran at robosuite's 20, not at today's 10
+    check_comparable([old, _fake_run("b" * 64, "e2" * 32, seed=1, task={"rewards": {"reach_scales": [2.0, 10.0]}, "scene": {"impratio": 20.0}})])
+    with pytest.raises(BadInput, match=r"differ in task\.scene\.impratio"):
+        check_comparable([old, _fake_run("b" * 64, "e2" * 32, seed=1, task={"rewards": {"reach_scales": [2.0, 10.0]}, "scene": {"impratio": 10.0}})])
     new_shaping = {"rewards": {"reach_scales": [2.0, 10.0], "centring_scale": 50.0, "lift_share": 0.4, "grasp_distance": 0.03}}
     with pytest.raises(BadInput, match=r"differ in task\.rewards\.centring_scale, task\.rewards\.grasp_distance, task\.rewards\.lift_share"):
         check_comparable([old, _fake_run("b" * 64, "e2" * 32, seed=1, task=new_shaping)])

@@ -75,6 +75,19 @@ def test_the_expert_succeeds_close_to_the_ideal_path(expert_episodes):
         assert summary["path_deviation"] == pytest.approx(metrics.path_deviation(episode.eef, episode.ideal))
 
 
+def test_the_held_can_stays_in_the_hand_where_robosuites_contact_settings_flung_it(env):
+    """Seeds 2 000 003 and 2 000 007: at robosuite's impratio 20 the can left the hand at the top of the lift."""
+    assert env.unwrapped.task.sim.model.opt.impratio == SceneConfig().impratio == 10.0
+    for seed in (2_000_003, 2_000_007):
+        episode = rollout(env, POLICIES["expert"], seed)
+        assert episode.success and episode.steps < 300
+    old = make_env(TaskConfig(scene=SceneConfig(impratio=20.0)))
+    assert old.unwrapped.task.sim.model.opt.impratio == 20.0
+    flung = rollout(old, POLICIES["expert"], 2_000_003)
+    old.close()
+    assert not flung.success  # the test would pass without the fix only if the failure were gone anyway
+
+
 def test_success_terminates_and_the_horizon_truncates(env):
     env.reset(seed=0)
     expert = POLICIES["expert"](env.unwrapped, 0)

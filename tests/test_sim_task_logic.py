@@ -228,5 +228,7 @@ def test_task_config_round_trips_through_json_and_reads_configs_recorded_before_
     old = json.loads(json.dumps(config.to_dict()))
     for name in ("reach_scales", "centring_scale", "lift_share", "grasp_distance"):
         del old["rewards"][name]
+    del old["scene"]["impratio"]
+    assert TaskConfig.from_dict(old).scene.impratio == 20.0  # robosuite's, as the older runs had it
     recorded = TaskConfig.from_dict(old).rewards  # what those runs were trained with
     assert (recorded.reach_scales, recorded.centring_scale, recorded.lift_share, recorded.grasp_distance) == ((2.0,), None, None, None)

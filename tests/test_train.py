@@ -248,6 +248,7 @@ def test_bad_training_input_exits_2_and_stores_nothing(eeg_store, cli, tmp_path)
         (["--reward", "sparse", "--shaping", "reach_weight=0.1"], "does not apply to --reward sparse"),
         (["--reward", "dense", "--shaping", "lift_share=2"], "--shaping lift_share must be"),
         (["--reward", "dense", "--demos", "-1"], "--demos"),
+        (["--reward", "dense", "--expert-starts", "1.5"], "--expert-starts must be a share"),
     ]
     for args, fragment in cases:
         code, out, err = cli(*base, *args)
@@ -268,14 +269,14 @@ def test_expert_demos_fill_the_replay_buffer_with_the_experts_own_transitions(tm
     def demo_run(horizon):
         task = TaskConfig(scene=SceneConfig(horizon=horizon))
         config = TrainConfig(reward="dense", steps=200, eval_every=100, task=task,
-                             sac=SACSettings(learning_starts=50, batch_size=32, net_arch=(32, 32), demos=2))
+                             sac=SACSettings(learning_starts=50, batch_size=32, net_arch=(32, 32), demos=2, expert_starts=1.0))
         training = Run(config, tmp_path / f"work{horizon}", None, threads=1, tensorboard=None)
         return task, training, training.model()
 
     task, training, model = demo_run(400)
     buffer, n = model.replay_buffer, training.demos["transitions"]
     assert training.demos["successes"] == 2 and buffer.pos == n and buffer.buffer_size == 200 + 2 * 400
-    assert training.env.steps == 0  # demos are not training steps
+    assert training.env.steps == 0  # demos are not training steps, and they start from the start pose
     env = make_env(task)
     expected = [rollout(env, expert_policy, demo_seed(0, i)) for i in range(2)]
     env.close()
@@ -290,7 +291,19 @@ def test_expert_demos_fill_the_replay_buffer_with_the_experts_own_transitions(tm
     assert model.replay_buffer.dones[:200, 0].sum() == 2
 
 
-def test_demos_name_the_run_only_when_used():
+def test_the_experts_help_names_the_run_only_when_used():
     plain = TrainConfig(reward="sparse").as_key_config()
-    assert "demos" not in plain["sac"]  # keys of runs made before the option existed stay as they were
-    assert TrainConfig(reward="sparse", sac=SACSettings(demos=5)).as_key_config()["sac"]["demos"] == 5
+    assert "demos" not in plain["sac"] and "expert_starts" not in plain["sac"]  # keys of older runs stay as they were
+    helped = TrainConfig(reward="sparse", sac=SACSettings(demos=5, expert_starts=0.5)).as_key_config()["sac"]
+    assert helped["demos"] == 5 and helped["expert_starts"] == 0.5
+
+
+def test_expert_starts_are_logged_per_episode_and_fill_the_horizon(tmp_path):
+    from rlihf_cli.rl.train import read_episode_log
+
+    policy = run(tiny("dense", steps=300, eval_every=300, sac=SACSettings(learning_starts=50, batch_size=32, net_arch=(32, 32),
+                                                                          expert_starts=1.0)), Store(tmp_path))
+    rows = read_episode_log(policy.directory / policy.EPISODES)
+    assert rows and all(1 <= int(r["expert_steps"]) <= 59 for r in rows)
+    assert all(int(r["steps"]) + int(r["expert_steps"]) == 60 and r["success"] == "False" for r in rows)
+    assert sum(int(r["steps"]) for r in rows) <= 300 < sum(int(r["steps"]) + int(r["expert_steps"]) for r in rows)

@@ -266,6 +266,7 @@ def train(
     ent_coef: Annotated[str, typer.Option(help="Entropy coefficient: auto, auto_<start> or a number (SB3 default auto).")] = "auto",
     net_arch: Annotated[str, typer.Option(help="Hidden layer sizes of actor and critics, comma-separated.")] = "256,256",
     demos: Annotated[int, typer.Option(help="Scripted-expert episodes put into the replay buffer before learning (0: SAC alone).")] = 0,
+    expert_starts: Annotated[float, typer.Option(help="Share of training episodes in [0, 1] that start part-way along the scripted expert's way (0: all from the start pose).")] = 0.0,
     threads: Annotated[int, typer.Option(help="torch threads (1 lets two runs share this machine's 2 cores).")] = 1,
     tensorboard: Annotated[Optional[Path], typer.Option(help="Also write TensorBoard logs here (needs the tensorboard package).")] = None,
     store: StoreOption = DEFAULT_ROOT,
@@ -295,6 +296,7 @@ def train(
     sac = stage.SACSettings(
         learning_rate=lr, buffer_size=buffer_size, batch_size=batch_size, tau=tau, gamma=gamma, learning_starts=learning_starts,
         train_freq=train_freq, gradient_steps=gradient_steps, ent_coef=ent_coef, net_arch=layers, demos=demos,
+        expert_starts=expert_starts,
     )
     config = stage.TrainConfig(
         reward=reward, subject=subject, seed=seed, steps=steps, eval_every=eval_every, w_hf=w_hf, w_hf_schedule=w_hf_schedule,

@@ -25,56 +25,14 @@ from rlihf_cli.artefacts import Decoder, EpochSet, Policy, match_subject
 from rlihf_cli.errors import BadInput
 from rlihf_cli.progress import Progress, Silent
 from rlihf_cli.rl.demos import add_expert_demos
+from rlihf_cli.rl.expert_starts import ExpertStarts
 from rlihf_cli.rl.feedback import FEEDBACK_MODES, SCHEDULES, EpochSampler, LookupFeedback, StreamingFeedback, WeightSchedule
 from rlihf_cli.rl.reward import TRAINING_REWARDS, TrainingReward
+from rlihf_cli.rl.sac_settings import SAC_RECORDED_BEFORE, SACSettings
 from rlihf_cli.sim.env import TaskConfig, make_env
 from rlihf_cli.sim.observer import ObserverConfig
 from rlihf_cli.sim.rewards import without_shaping
 from rlihf_cli.store import Store, replace_atomically
-
-
-@dataclass(frozen=True)
-class SACSettings:
-    """stable-baselines3 SAC hyperparameters; the defaults are SB3's own."""
-
-    learning_rate: float = 3e-4
-    """Adam learning rate of actor, critics and entropy coefficient."""
-    buffer_size: int | None = None
-    """Replay buffer capacity in transitions; None = the run's steps (SB3's 1e6 never fills in a shorter run)."""
-    batch_size: int = 256
-    """Transitions per gradient step."""
-    tau: float = 0.005
-    """Polyak coefficient of the target critics."""
-    gamma: float = 0.99
-    """Discount factor."""
-    learning_starts: int = 100
-    """Steps of random actions before learning starts."""
-    train_freq: int = 1
-    """Environment steps between gradient phases."""
-    gradient_steps: int = 1
-    """Gradient steps per phase."""
-    ent_coef: str = "auto"
-    """Entropy coefficient: 'auto' (learned, SB3's default), 'auto_0.1' (learned from 0.1) or a number."""
-    net_arch: tuple[int, ...] = (256, 256)
-    """Hidden layers of actor and critics."""
-    demos: int = 0
-    """Scripted-expert episodes put into the replay buffer before learning (rl/demos.py); 0: SAC alone."""
-
-    def sb3_kwargs(self, transitions: int) -> dict:
-        """SAC's keyword arguments; ``transitions``: what the whole run puts into the buffer."""
-        ent = self.ent_coef if self.ent_coef.startswith("auto") else float(self.ent_coef)
-        return {
-            "learning_rate": self.learning_rate,
-            "buffer_size": self.buffer_size or transitions,
-            "batch_size": self.batch_size,
-            "tau": self.tau,
-            "gamma": self.gamma,
-            "learning_starts": self.learning_starts,
-            "train_freq": self.train_freq,
-            "gradient_steps": self.gradient_steps,
-            "ent_coef": ent,
-            "policy_kwargs": {"net_arch": list(self.net_arch)},
-        }
 
 
 @dataclass(frozen=True)
@@ -118,6 +76,8 @@ class TrainConfig:
             raise BadInput("SAC settings out of range: --lr and --batch-size must be positive, --gamma and --tau in (0, 1].")
         if self.sac.demos < 0:
             raise BadInput(f"--demos must be 0 or more expert episodes, not {self.sac.demos}.")
+        if not 0.0 <= self.sac.expert_starts <= 1.0:
+            raise BadInput(f"--expert-starts must be a share of episodes in [0, 1], not {self.sac.expert_starts}.")
         if self.sac.ent_coef != "auto" and not self.sac.ent_coef.startswith("auto_"):
             try:
                 float(self.sac.ent_coef)
@@ -127,8 +87,9 @@ class TrainConfig:
     def as_key_config(self) -> dict:
         """The config that names the artefact: the feedback weights only where they matter."""
         config = asdict(self)
-        if not self.sac.demos:  # runs without demonstrations keep the keys they had before the option existed
-            del config["sac"]["demos"]
+        for name, unused in SAC_RECORDED_BEFORE.items():  # runs without them keep the keys they had before these existed
+            if config["sac"][name] == unused:
+                del config["sac"][name]
         if self.reward != "dense":  # so that a change to the shaping keeps sparse and RLIHF runs cached
             config["task"]["rewards"] = without_shaping(config["task"]["rewards"])
         if self.reward != "rlihf":
@@ -144,10 +105,12 @@ class TrainConfig:
 EPISODE_COLUMNS = (
     "episode", "end_step", "steps", "return", "return_sparse", "return_dense", "return_unified", "success",
     "collisions", "min_clearance", "observer_error_fraction", "mean_p_error", "online_accuracy", "w_hf",
-    "grasp_steps", "max_can_lift",
+    "grasp_steps", "max_can_lift", "expert_steps",
 )
 """``grasp_steps``: steps with both finger groups on the can; ``max_can_lift``: the can's highest
-point above where it started (metres). Logs written before these existed leave them empty."""
+point above where it was when the policy took over (metres); ``expert_steps``: steps the scripted
+expert ran before the policy took over (``--expert-starts``). Logs written before these existed
+leave them empty."""
 
 
 class FeedbackTally:
@@ -201,6 +164,7 @@ def _episode_row(episode: int, end_step: int, steps: list[dict]) -> dict:
         "w_hf": feedback[-1].get("w_hf", math.nan),
         "grasp_steps": sum(bool(s["info"]["grasped"]) for s in steps),
         "max_can_lift": max(s["info"]["can_pos"][2] for s in steps) - steps[0]["info"]["can_pos"][2],
+        "expert_steps": steps[0]["info"].get("expert_steps", 0),
     }
 
 
@@ -228,6 +192,7 @@ class Run:
         self.replay_path = work / "replay_buffer.pkl"
         self.log_path = work / "episodes.csv"
         env = make_env(config.task, reward="sparse" if config.reward == "rlihf" else config.reward)
+        self.starts = env = ExpertStarts(env, config.sac.expert_starts, config.seed)
         sampler, channel = (feedback["sampler"], feedback["channel"]) if feedback else (None, None)
         self.env = TrainingReward(env, config.reward, config.observer, sampler, channel, config.schedule() if feedback else None)
         self.tensorboard = tensorboard
@@ -251,6 +216,7 @@ class Run:
             model = SAC.load(self.checkpoints / f"step_{step:07d}.zip", env=self.env, tensorboard_log=tensorboard)
             model.load_replay_buffer(self.replay_path)
             self.env.steps = step
+            self.starts.reseed(self.config.seed, step)
             if self.env.sampler is not None:
                 self.env.sampler.restore(self.state["sampler"])
                 self.env.feedback.restore(self.state["feedback"])
@@ -264,7 +230,8 @@ class Run:
         capacity = config.steps + config.sac.demos * config.task.scene.horizon
         model = SAC("MlpPolicy", self.env, seed=config.seed, verbose=0, tensorboard_log=tensorboard, **config.sac.sb3_kwargs(capacity))
         if config.sac.demos:
-            self.demos = add_expert_demos(model, self.env, config.sac.demos, config.seed)
+            with self.starts.paused():
+                self.demos = add_expert_demos(model, self.env, config.sac.demos, config.seed)
             self.env.steps = 0  # the w_hf schedule's clock counts training steps only
         return model
 
@@ -319,7 +286,8 @@ class Run:
                     self.steps = []
                     outcome = "success" if row["success"] else "no success"
                     held = f", grasped {row['grasp_steps']} steps, lifted {100 * row['max_can_lift']:.0f} cm" if row["grasp_steps"] else ""
-                    progress.describe(f"SAC {config.reward} ep {row['episode']}: {row['return']:.1f}, {outcome}{held}")
+                    start = f" (after {row['expert_steps']} expert steps)" if row["expert_steps"] else ""
+                    progress.describe(f"SAC {config.reward} ep {row['episode']}{start}: {row['return']:.1f}, {outcome}{held}")
                 progress.advance()
                 if on_step is not None:
                     on_step(step)

@@ -17,7 +17,7 @@ import numpy as np
 
 from rlihf_cli.sim.path import IdealPath, PathConfig, clearances, ideal_path
 from rlihf_cli.sim.rewards import RECORDED_BEFORE, REWARD_MODES, RewardConfig, task_rewards
-from rlihf_cli.sim.scene import TABLE_TOP, ObstaclePlacement, SceneConfig, geoms_bounds, make_task, obstacle_boxes
+from rlihf_cli.sim.scene import SCENE_RECORDED_BEFORE, TABLE_TOP, ObstaclePlacement, SceneConfig, geoms_bounds, make_task, obstacle_boxes
 
 ENV_ID = "rlihf/ClutteredPickPlace-v0"
 _ROBOT, _OTHER = -1, -2
@@ -39,7 +39,7 @@ class TaskConfig:
     @classmethod
     def from_dict(cls, data: dict) -> "TaskConfig":
         """The config back from its JSON form (as recorded in an artefact's manifest)."""
-        scene = dict(data["scene"])
+        scene = SCENE_RECORDED_BEFORE | data["scene"]
         scene["obstacles"] = tuple(ObstaclePlacement(**o) for o in scene["obstacles"])
         for name in ("can_xy", "goal_xy"):
             scene[name] = tuple(scene[name])

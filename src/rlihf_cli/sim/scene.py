@@ -62,6 +62,14 @@ class SceneConfig:
     goal_radius: float = 0.05
     """The can must rest with its centre within this horizontal distance of the goal (metres)."""
     obstacles: tuple[ObstaclePlacement, ...] = field(default=DEFAULT_OBSTACLES)
+    impratio: float = 10.0
+    """MuJoCo's ratio of frictional to normal constraint impedance. robosuite's 20 lets Jaco's
+    fingers fling the held can away at the top of the lift in about 1 carry in 4 (the can
+    leaves at 3 m/s); at 10 the scripted expert carried all 45 cans of a test to the goal."""
+
+
+SCENE_RECORDED_BEFORE = {"impratio": 20.0}
+"""Scene settings that older artefacts do not record, at the value those were made with (robosuite's)."""
 
 
 def controller_config(action: str) -> dict:
@@ -131,6 +139,7 @@ def _task_class():
                 mujoco_robots=[robot],
                 mujoco_objects=[self.can, *self.obstacle_models, self.goal],
             )
+            self.model.root.find("option").set("impratio", str(self.scene.impratio))
 
         def _setup_references(self):
             ManipulationEnv._setup_references(self)
