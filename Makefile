@@ -20,6 +20,9 @@ DEMO_STORE ?= artifacts-demo
 SUBJECTS ?= 1 2 3 4 5 6 7 8 9 10 11 12
 SEEDS ?= 0 1 2 3 4
 WEIGHTS ?= 0.1 0.4 0.7
+# The scripted expert's help, the same for every condition: without it no dense run placed the can
+# from the start pose in 150k steps (issue 5). EXPERT_HELP= runs the thesis's SAC alone.
+EXPERT_HELP ?= --expert-starts 0.5 --demos 20
 # Worker processes for the protocol's evaluation (one per core; the results do not depend on it).
 JOBS ?= $(shell nproc 2>/dev/null || echo 1)
 export RLIHF_STORE := $(STORE)
@@ -59,10 +62,10 @@ reproduce: $(STAMP)
 	$(BIN)/rlihf preprocess $(DATA)/synthetic
 	$(BIN)/rlihf pretrain-decoder
 	for seed in $(SEEDS); do \
-	  $(BIN)/rlihf train --reward sparse --seed $$seed || exit 1; \
-	  $(BIN)/rlihf train --reward dense --seed $$seed || exit 1; \
+	  $(BIN)/rlihf train --reward sparse --seed $$seed $(EXPERT_HELP) || exit 1; \
+	  $(BIN)/rlihf train --reward dense --seed $$seed $(EXPERT_HELP) || exit 1; \
 	  for s in $(SUBJECTS); do for w in $(WEIGHTS); do \
-	    $(BIN)/rlihf train --reward rlihf --subject $$s --seed $$seed --w-hf $$w || exit 1; \
+	    $(BIN)/rlihf train --reward rlihf --subject $$s --seed $$seed --w-hf $$w $(EXPERT_HELP) || exit 1; \
 	  done; done; \
 	done
 	$(BIN)/rlihf evaluate --jobs $(JOBS)
