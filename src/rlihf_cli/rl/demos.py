@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from rlihf_cli.sim.expert import ScriptedExpert
+from rlihf_cli.sim.expert import expert_actions
 
 DEMO_SEED_BASE = 2_000_000
 """Demo episode i of a run with seed s starts from seed DEMO_SEED_BASE + 1000 s + i."""
@@ -33,11 +33,10 @@ def add_expert_demos(model, env, episodes: int, run_seed: int) -> dict:
     transitions = successes = 0
     for i in range(episodes):
         observation, _ = env.reset(seed=demo_seed(run_seed, i))
-        task = env.unwrapped
-        expert = ScriptedExpert(task.path, env.action_space.shape[0])
+        expert = expert_actions(env)
         done = False
         while not done:
-            action = np.clip(expert.act(task.state.eef), env.action_space.low, env.action_space.high).astype(np.float32)
+            action = expert()
             next_observation, reward, terminated, truncated, info = env.step(action)
             done = terminated or truncated
             info = dict(info, **{"TimeLimit.truncated": truncated and not terminated})

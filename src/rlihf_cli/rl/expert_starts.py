@@ -17,7 +17,7 @@ from contextlib import contextmanager
 import gymnasium as gym
 import numpy as np
 
-from rlihf_cli.sim.expert import ScriptedExpert
+from rlihf_cli.sim.expert import expert_actions
 
 EXPERT_START_SEED = 3_000_000
 """Seeds the draws (whether and where an episode starts) apart from SAC's and the env's."""
@@ -61,13 +61,10 @@ class ExpertStarts(gym.Wrapper):
         self.expert_steps = 0
         if self._paused or self.share == 0.0 or self._rng.random() >= self.share:
             return observation, info | {"expert_steps": 0}
-        task = self.env.unwrapped
-        expert = ScriptedExpert(task.path, self.action_space.shape[0])
-        low, high = self.action_space.low, self.action_space.high
-        most = min(MOST_EXPERT_STEPS, task.config.scene.horizon - 1)  # the policy gets at least one step
+        expert = expert_actions(self.env)
+        most = min(MOST_EXPERT_STEPS, self.env.unwrapped.config.scene.horizon - 1)  # the policy gets at least one step
         for _ in range(int(self._rng.integers(1, most + 1)) if most >= 1 else 0):
-            action = np.clip(expert.act(task.state.eef), low, high).astype(np.float32)
-            observation, _, terminated, truncated, info = self.env.step(action)
+            observation, _, terminated, truncated, info = self.env.step(expert())
             self.expert_steps += 1
             if terminated or truncated:  # the expert finished early: this episode starts from the start pose
                 observation, info = self.env.reset()

@@ -10,6 +10,8 @@ position they close on the can within a few steps (from fully open it takes abou
 
 from __future__ import annotations
 
+from typing import Callable
+
 import numpy as np
 
 from rlihf_cli.sim.metrics import project_onto_polyline
@@ -91,3 +93,12 @@ class ScriptedExpert:
         action[:3] = move
         action[-1] = grip
         return action
+
+
+def expert_actions(env) -> Callable[[], np.ndarray]:
+    """The scripted expert for the episode ``env`` has just begun: each call gives its action for
+    the current state, inside the action space and float32, as SAC's own actions are."""
+    task = env.unwrapped
+    expert = ScriptedExpert(task.path, env.action_space.shape[0])
+    low, high = env.action_space.low, env.action_space.high
+    return lambda: np.clip(expert.act(task.state.eef), low, high).astype(np.float32)
