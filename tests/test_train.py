@@ -9,7 +9,8 @@ from conftest import FRONTAL_8, store_epochset, strong_errp_cohort
 from rlihf_cli.eeg.streaming import RingBuffer
 from rlihf_cli.rl.feedback import EpochSampler, LookupFeedback, StreamingFeedback, WeightSchedule
 from rlihf_cli.rl.reward import TrainingReward
-from rlihf_cli.rl.train import EPISODE_COLUMNS, SACSettings, TrainConfig, _episode_row, run
+from rlihf_cli.rl.episode_log import EPISODE_COLUMNS, EPISODE_LOG, episode_row
+from rlihf_cli.rl.train import SACSettings, TrainConfig, run
 from rlihf_cli.sim.env import TaskConfig, make_env
 from rlihf_cli.sim.scene import SceneConfig
 from rlihf_cli.store import Store
@@ -117,7 +118,7 @@ def test_episode_row_counts_grasp_steps_and_the_highest_lift():
               "info": {"grasped": g, "can_pos": np.array([0.0, 0.0, z]), "rewards": {"sparse": 0, "dense": 0.1, "unified": 0},
                        "is_success": False, "in_contact": False, "min_clearance": 0.1}}
              for z, g in zip(heights, grasped)]
-    row = _episode_row(1, 5, steps)
+    row = episode_row(1, 5, steps)
     assert row["grasp_steps"] == 3 and row["max_can_lift"] == pytest.approx(0.06)
     assert set(row) == set(EPISODE_COLUMNS)
 
@@ -196,7 +197,7 @@ def test_same_seed_same_episode_log_and_another_seed_differs(tmp_path):
     assert logs[0] == logs[1] and logs[0] != logs[2]
 
 
-def test_an_interrupted_run_resumes_from_its_last_checkpoint(tmp_path):
+def test_an_interrupted_run_resumes_at_the_first_episode_boundary_after_the_mark(tmp_path):
     store = Store(tmp_path / "store")
     config = tiny("dense")
 
@@ -216,11 +217,14 @@ def test_an_interrupted_run_resumes_from_its_last_checkpoint(tmp_path):
         def note(self, message): notes.append(message)
 
     policy = run(config, store, progress=Notes())
-    assert any("resuming from the checkpoint at step 100" in n for n in notes)
+    # 60-step episodes: the first boundary at or after step 100 is step 120
+    assert any("resuming from the checkpoint at step 120 (2 episodes logged)" in n for n in notes)
+    assert policy.summary["resumed_from"] == [120]
     assert [step for step, _ in policy.checkpoints()] == [100, 200]
-    ends = [e["end_step"] for e in policy.episodes()]
-    assert ends == sorted(ends) and ends[0] == 60 and ends[-1] <= 200 and 160 in ends  # a fresh episode at 100
-    assert policy.summary["steps"] == 200
+    assert [e["end_step"] for e in policy.episodes()] == [60, 120, 180]
+    uninterrupted = run(config, Store(tmp_path / "plain"))
+    assert (policy.directory / policy.EPISODES).read_bytes() == (uninterrupted.directory / policy.EPISODES).read_bytes()
+    assert policy.summary["weights_sha256"] == uninterrupted.summary["weights_sha256"]
     assert not store.work_dir(policy.key).exists()
 
 
@@ -299,11 +303,10 @@ def test_the_experts_help_names_the_run_only_when_used():
 
 
 def test_expert_starts_are_logged_per_episode_and_fill_the_horizon(tmp_path):
-    from rlihf_cli.rl.train import read_episode_log
-
     policy = run(tiny("dense", steps=300, eval_every=300, sac=SACSettings(learning_starts=50, batch_size=32, net_arch=(32, 32),
                                                                           expert_starts=1.0)), Store(tmp_path))
-    rows = read_episode_log(policy.directory / policy.EPISODES)
-    assert rows and all(1 <= int(r["expert_steps"]) <= 59 for r in rows)
-    assert all(int(r["steps"]) + int(r["expert_steps"]) == 60 and r["success"] == "False" for r in rows)
-    assert sum(int(r["steps"]) for r in rows) <= 300 < sum(int(r["steps"]) + int(r["expert_steps"]) for r in rows)
+    rows = EPISODE_LOG.read(policy.directory / policy.EPISODES)
+    assert str(rows["expert_steps"].dtype) == "Int64" and rows["success"].dtype == bool  # typed as declared
+    assert len(rows) and rows["expert_steps"].between(1, 59).all()
+    assert ((rows["steps"] + rows["expert_steps"]) == 60).all() and not rows["success"].any()
+    assert rows["steps"].sum() <= 300 < (rows["steps"] + rows["expert_steps"]).sum()

@@ -265,21 +265,17 @@ class Policy(Artefact):
 
         return SAC.load(path or self.directory / self.FINAL, device=device)
 
-    def episodes(self) -> list[dict[str, Any]]:
-        import csv
+    def episode_table(self):
+        """The training episode log as a typed pandas frame (``rl/episode_log.py``)."""
+        from rlihf_cli.rl.episode_log import EPISODE_LOG
 
-        with open(self.directory / self.EPISODES, newline="") as fh:
-            rows = list(csv.DictReader(fh))
-        counts = ("episode", "end_step", "steps", "collisions", "grasp_steps")
-        for row in rows:
-            for name, value in row.items():
-                if name == "success":
-                    row[name] = value == "True"
-                elif value == "":  # a column the run's older part did not log
-                    row[name] = None
-                else:
-                    row[name] = int(value) if name in counts else float(value)
-        return rows
+        return EPISODE_LOG.read(self.directory / self.EPISODES)
+
+    def episodes(self) -> list[dict[str, Any]]:
+        """The episode log as rows of plain values; columns an older log lacks are None."""
+        from rlihf_cli.rl.episode_log import EPISODE_LOG
+
+        return EPISODE_LOG.records(self.episode_table())
 
     @property
     def feedback(self) -> dict[str, Any] | None:

@@ -1,18 +1,16 @@
 """`rlihf train`: stable-baselines3 SAC in the pick-and-place scene under a sparse, dense or RLIHF reward.
 
-The run lives in the store's work directory until it is finished: a checkpoint every
-``eval_every`` steps (the policy as an SB3 ``.zip``, the replay buffer, the feedback
-path's state and the episode log up to that step), so that running the same command
-after an interruption resumes at the last checkpoint. Only the finished run becomes a
-``Policy`` artefact: every checkpoint, the final model, the episode log and a summary of
-the feedback the decoder gave.
+The run lives in the store's work directory until it is finished: a policy snapshot at
+every ``eval_every`` mark, and a resume checkpoint (``rl/checkpoint.py``) at the first
+episode boundary after each mark, so that running the same command after an interruption
+resumes there and ends as if it had never stopped. The hooks into SB3's loop are
+callbacks (``rl/callbacks.py``). Only the finished run becomes a ``Policy`` artefact:
+every snapshot, the final model, the episode log and a summary of the decoder's feedback.
 """
 
 from __future__ import annotations
 
-import csv
 import json
-import math
 import shutil
 import time
 from dataclasses import asdict, dataclass, field
@@ -23,8 +21,13 @@ import numpy as np
 
 from rlihf_cli.artefacts import Decoder, EpochSet, Policy, match_subject
 from rlihf_cli.errors import BadInput
+from rlihf_cli.durable import replace_atomically
+from rlihf_cli.faults import crash_point
 from rlihf_cli.progress import Progress, Silent
+from rlihf_cli.rl.callbacks import Checkpoints, EpisodeLog, ShowProgress, TallyFeedback
+from rlihf_cli.rl.checkpoint import ResumeCheckpoints, replay_buffer_sha256, restore_rngs, weights_sha256
 from rlihf_cli.rl.demos import add_expert_demos
+from rlihf_cli.rl.episode_log import EPISODE_COLUMNS, EPISODE_LOG, episode_row  # noqa: F401 (the log's schema, re-exported)
 from rlihf_cli.rl.expert_starts import ExpertStarts
 from rlihf_cli.rl.feedback import FEEDBACK_MODES, SCHEDULES, EpochSampler, LookupFeedback, StreamingFeedback, WeightSchedule
 from rlihf_cli.rl.reward import TRAINING_REWARDS, TrainingReward
@@ -32,7 +35,7 @@ from rlihf_cli.rl.sac_settings import SAC_RECORDED_BEFORE, SACSettings
 from rlihf_cli.sim.env import TaskConfig, make_env
 from rlihf_cli.sim.observer import ObserverConfig
 from rlihf_cli.sim.rewards import without_shaping
-from rlihf_cli.store import Store, replace_atomically
+from rlihf_cli.store import Store
 
 
 @dataclass(frozen=True)
@@ -102,17 +105,6 @@ class TrainConfig:
         return WeightSchedule(self.w_hf_schedule, self.w_hf, self.w_hf if self.w_hf_end is None else self.w_hf_end, self.steps)
 
 
-EPISODE_COLUMNS = (
-    "episode", "end_step", "steps", "return", "return_sparse", "return_dense", "return_unified", "success",
-    "collisions", "min_clearance", "observer_error_fraction", "mean_p_error", "online_accuracy", "w_hf",
-    "grasp_steps", "max_can_lift", "expert_steps",
-)
-"""``grasp_steps``: steps with both finger groups on the can; ``max_can_lift``: the can's highest
-point above where it was when the policy took over (metres); ``expert_steps``: steps the scripted
-expert ran before the policy took over (``--expert-starts``). Logs written before these existed
-leave them empty."""
-
-
 class FeedbackTally:
     """Running counts of the decoder's online judgements against the observer's labels."""
 
@@ -144,88 +136,56 @@ class FeedbackTally:
         }
 
 
-def _episode_row(episode: int, end_step: int, steps: list[dict]) -> dict:
-    feedback = [s["feedback"] for s in steps]
-    p = [f["p_error"] for f in feedback if "p_error" in f]
-    correct = [(f["p_error"] >= 0.5) == f["error"] for f in feedback if "p_error" in f]
-    last = steps[-1]["info"]
-    return {
-        "episode": episode,
-        "end_step": end_step,
-        "steps": len(steps),
-        "return": sum(s["reward"] for s in steps),
-        **{f"return_{m}": sum(s["info"]["rewards"][m] for s in steps) for m in ("sparse", "dense", "unified")},
-        "success": bool(last["is_success"]),
-        "collisions": sum(bool(s["info"]["in_contact"]) for s in steps),
-        "min_clearance": min(s["info"]["min_clearance"] for s in steps),
-        "observer_error_fraction": sum(f["error"] for f in feedback) / len(feedback),
-        "mean_p_error": float(np.mean(p)) if p else math.nan,
-        "online_accuracy": float(np.mean(correct)) if correct else math.nan,
-        "w_hf": feedback[-1].get("w_hf", math.nan),
-        "grasp_steps": sum(bool(s["info"]["grasped"]) for s in steps),
-        "max_can_lift": max(s["info"]["can_pos"][2] for s in steps) - steps[0]["info"]["can_pos"][2],
-        "expert_steps": steps[0]["info"].get("expert_steps", 0),
-    }
-
-
-def read_episode_log(path: Path) -> list[dict]:
-    if not path.is_file():
-        return []
-    with open(path, newline="") as fh:
-        return list(csv.DictReader(fh))
-
-
-def write_episode_log(path: Path, rows: list[dict]) -> None:
-    with replace_atomically(path) as tmp, open(tmp, "w", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=EPISODE_COLUMNS)
-        writer.writeheader()
-        writer.writerows(rows)
-
-
 class Run:
-    """One training run in its work directory: build or resume, train, checkpoint, export."""
+    """One training run in its work directory: start or resume, train, checkpoint, export.
+
+    A run killed at any moment and started again resumes from its last checkpoint and ends
+    with the same episode log, replay buffer and weights as a run never interrupted (same
+    threads); ``resumed_from`` records where it resumed.
+    """
 
     def __init__(self, config: TrainConfig, work: Path, feedback: dict | None, threads: int, tensorboard: Path | None):
-        self.config, self.work, self.threads = config, work, threads
-        self.checkpoints = work / "checkpoints"
-        self.state_path = work / "state.json"
-        self.replay_path = work / "replay_buffer.pkl"
-        self.log_path = work / "episodes.csv"
+        self.config, self.work, self.threads, self.tensorboard = config, work, threads, tensorboard
+        self.snapshots = work / "snapshots"
+        self.resume = ResumeCheckpoints(work / "resume")
         env = make_env(config.task, reward="sparse" if config.reward == "rlihf" else config.reward)
         self.starts = env = ExpertStarts(env, config.sac.expert_starts, config.seed)
         sampler, channel = (feedback["sampler"], feedback["channel"]) if feedback else (None, None)
         self.env = TrainingReward(env, config.reward, config.observer, sampler, channel, config.schedule() if feedback else None)
-        self.tensorboard = tensorboard
-        self.state = json.loads(self.state_path.read_text()) if self.state_path.is_file() else None
-        self.episodes = [dict(r) for r in read_episode_log(self.log_path)]
+        self.episodes: list[dict] = []
         self.tally = FeedbackTally()
-        self.wall_time = 0.0
+        self.wall_time = 0.0  # seconds of training, summed over every process that worked on the run
         self.checkpoint_time = 0.0  # seconds spent writing checkpoints in this process
         self.demos: dict | None = None  # what add_expert_demos put into the replay buffer
+        self.resumed_from: list[int] = []
+        self.next_checkpoint = config.eval_every
+        self.finished: dict | None = None  # the final state, once training is over
+        self._started = time.perf_counter()
 
-    @property
-    def resumed_from(self) -> int:
-        return int(self.state["step"]) if self.state else 0
+    # -- state ---------------------------------------------------------------------------------
+
+    def state(self, model) -> dict:
+        """The run's own part of a checkpoint (SB3 saves the model's)."""
+        return {
+            "step": int(model.num_timesteps),
+            "episode": self.starts.episode - 1,  # the episode under way starts again from its own seed
+            "w_hf_clock": self.env.steps,
+            "sampler": self.env.sampler.state() if self.env.sampler is not None else None,
+            "feedback": self.env.feedback.state() if self.env.feedback is not None else None,
+            "tally": self.tally.counts,
+            "wall_time_s": self.wall_time + (time.perf_counter() - self._started),
+            "demos": self.demos,
+            "resumed_from": self.resumed_from,
+        }
 
     def model(self):
+        """SAC for this run: resumed from the latest checkpoint, or new (with the expert's demos)."""
         from stable_baselines3 import SAC
 
         tensorboard = str(self.tensorboard) if self.tensorboard else None
-        if self.state:
-            step = self.resumed_from
-            model = SAC.load(self.checkpoints / f"step_{step:07d}.zip", env=self.env, tensorboard_log=tensorboard)
-            model.load_replay_buffer(self.replay_path)
-            self.env.steps = step
-            self.starts.reseed(self.config.seed, step)
-            if self.env.sampler is not None:
-                self.env.sampler.restore(self.state["sampler"])
-                self.env.feedback.restore(self.state["feedback"])
-            self.tally = FeedbackTally(self.state["tally"])
-            self.wall_time = float(self.state["wall_time_s"])
-            self.demos = self.state.get("demos")
-            self.episodes = [r for r in self.episodes if int(r["end_step"]) <= step]
-            model.set_random_seed(self.config.seed + step)  # the resumed part is seeded too
-            return model
+        latest = self.resume.latest()
+        if latest is not None:
+            return self._resume(latest, tensorboard)
         config = self.config
         capacity = config.steps + config.sac.demos * config.task.scene.horizon
         model = SAC("MlpPolicy", self.env, seed=config.seed, verbose=0, tensorboard_log=tensorboard, **config.sac.sb3_kwargs(capacity))
@@ -235,96 +195,112 @@ class Run:
             self.env.steps = 0  # the w_hf schedule's clock counts training steps only
         return model
 
-    def checkpoint(self, model, step: int, started: float) -> None:
-        self.checkpoints.mkdir(parents=True, exist_ok=True)
-        model.save(self.checkpoints / f"step_{step:07d}.zip")
-        with replace_atomically(self.replay_path) as tmp, open(tmp, "wb") as fh:
-            model.save_replay_buffer(fh)
-        write_episode_log(self.log_path, self.episodes)
-        state = {
-            "step": step,
-            "sampler": self.env.sampler.state() if self.env.sampler is not None else None,
-            "feedback": self.env.feedback.state() if self.env.feedback is not None else None,
-            "tally": self.tally.counts,
-            "wall_time_s": self.wall_time + (time.perf_counter() - started),
-            "demos": self.demos,
-        }
-        with replace_atomically(self.state_path) as tmp:
-            tmp.write_text(json.dumps(state))
+    def _resume(self, checkpoint, tensorboard):
+        from stable_baselines3 import SAC
+
+        state = checkpoint.state
+        model = SAC.load(checkpoint.model_path, env=self.env, force_reset=False, tensorboard_log=tensorboard)
+        self.episodes = checkpoint.episodes()
+        self.tally = FeedbackTally(state["tally"])
+        self.wall_time = float(state["wall_time_s"])
+        self.demos = state["demos"]
+        self.resumed_from = [*state["resumed_from"], state["step"]]
+        if state.get("finished"):
+            self.finished = state
+            return model
+        model.load_replay_buffer(checkpoint.buffer_path)
+        self.env.steps = state["w_hf_clock"]
+        if self.env.sampler is not None:
+            self.env.sampler.restore(state["sampler"])
+            self.env.feedback.restore(state["feedback"])
+        self.starts.episode = state["episode"]
+        observation = model.env.reset()  # the episode under way, from its own seed
+        if not np.array_equal(observation, model._last_obs):
+            raise RuntimeError(f"checkpoint {checkpoint.directory}: the scene did not start episode {state['episode']} as recorded")
+        restore_rngs(model, checkpoint.rngs())
+        self.next_checkpoint = (state["step"] // self.config.eval_every + 1) * self.config.eval_every
+        return model
+
+    # -- saving --------------------------------------------------------------------------------
+
+    def snapshot(self, model, step: int) -> None:
+        """The policy at ``step`` (weights only), for evaluation."""
+        self.snapshots.mkdir(parents=True, exist_ok=True)
+        with replace_atomically(self.snapshots / f"step_{step:07d}.zip") as tmp:
+            model.save(tmp)
+
+    def checkpoint(self, model) -> None:
+        tick = time.perf_counter()
+        self.resume.write(model, self.state(model), self.episodes)
+        self.next_checkpoint = (model.num_timesteps // self.config.eval_every + 1) * self.config.eval_every
+        self.checkpoint_time += time.perf_counter() - tick
+
+    # -- training ------------------------------------------------------------------------------
 
     def train(self, progress: Progress, on_step: Callable[[int], None] | None = None):
         import torch
-        from stable_baselines3.common.callbacks import BaseCallback
+        from stable_baselines3.common.callbacks import CallbackList
 
         torch.set_num_threads(self.threads)
         model = self.model()
-        config, run = self.config, self
-        remaining = config.steps - self.resumed_from
+        config = self.config
+        if self.finished:
+            progress.note("the run had finished training when it was interrupted; storing it")
+            return model
+        done = int(model.num_timesteps)
         if self.resumed_from:
-            progress.note(f"resuming from the checkpoint at step {self.resumed_from} ({len(self.episodes)} episodes logged)")
+            progress.note(f"resuming from the checkpoint at step {done} ({len(self.episodes)} episodes logged)")
         elif self.demos:
             d = self.demos
             progress.note(f"replay buffer starts with {d['episodes']} expert episodes ({d['transitions']} transitions, {d['successes']} placed the can)")
-        progress.start(f"SAC {config.reward}", config.steps, unit="steps", done=self.resumed_from)
-        started = time.perf_counter()
-
-        class Callback(BaseCallback):
-            def __init__(self):
-                super().__init__()
-                self.steps: list[dict] = []
-
-            def _on_step(self) -> bool:
-                info = self.locals["infos"][0]
-                feedback = info["feedback"]
-                self.steps.append({"reward": feedback["reward"], "info": info, "feedback": feedback})
-                if "p_error" in feedback:
-                    run.tally.add(feedback["error"], feedback["p_error"])
-                step = self.num_timesteps
-                if self.locals["dones"][0]:
-                    row = _episode_row(len(run.episodes) + 1, step, self.steps)
-                    run.episodes.append(row)
-                    self.steps = []
-                    outcome = "success" if row["success"] else "no success"
-                    held = f", grasped {row['grasp_steps']} steps, lifted {100 * row['max_can_lift']:.0f} cm" if row["grasp_steps"] else ""
-                    start = f" (after {row['expert_steps']} expert steps)" if row["expert_steps"] else ""
-                    progress.describe(f"SAC {config.reward} ep {row['episode']}{start}: {row['return']:.1f}, {outcome}{held}")
-                progress.advance()
-                if on_step is not None:
-                    on_step(step)
-                if step % config.eval_every == 0 or step == config.steps:
-                    tick = time.perf_counter()
-                    run.checkpoint(self.model, step, started)
-                    run.checkpoint_time += time.perf_counter() - tick
-                return True
-
-        model.learn(remaining, callback=Callback(), reset_num_timesteps=not self.resumed_from, tb_log_name=f"sac_{config.reward}")
-        self.wall_time += time.perf_counter() - started
-        model.save(self.work / "final.zip")
+        progress.start(f"SAC {config.reward}", config.steps, unit="steps", done=done)
+        self._started = time.perf_counter()
+        callbacks = CallbackList([
+            EpisodeLog(self.episodes, progress, f"SAC {config.reward}"), TallyFeedback(self.tally),
+            ShowProgress(progress, on_step), Checkpoints(self),
+        ])
+        model.learn(config.steps - done, callback=callbacks, reset_num_timesteps=not done, tb_log_name=f"sac_{config.reward}")
+        self.wall_time += time.perf_counter() - self._started
+        self._started = time.perf_counter()
+        self.snapshot(model, config.steps)
+        tick = time.perf_counter()
+        final = self.state(model) | {
+            "finished": True, "replay_buffer_sha256": replay_buffer_sha256(model.replay_buffer),
+            "wall_time_s": self.wall_time,
+        }
+        self.resume.write(model, final, self.episodes, with_buffer=False)
+        self.checkpoint_time += time.perf_counter() - tick
+        crash_point("train:finished")
+        self.finished = final
         return model
 
-    def export(self, staging: Path) -> dict:
+    def export(self, model, staging: Path) -> dict:
         (staging / Policy.CHECKPOINTS).mkdir()
-        for path in sorted(self.checkpoints.glob("step_*.zip")):
+        for path in sorted(self.snapshots.glob("step_*.zip")):
             shutil.copyfile(path, staging / Policy.CHECKPOINTS / path.name)
-        shutil.copyfile(self.work / "final.zip", staging / Policy.FINAL)
-        write_episode_log(staging / Policy.EPISODES, self.episodes)
+        shutil.copyfile(self.resume.latest().model_path, staging / Policy.FINAL)
+        EPISODE_LOG.write(staging / Policy.EPISODES, self.episodes)
         feedback = self.tally.summary() if self.config.reward == "rlihf" else None
         (staging / Policy.FEEDBACK).write_text(json.dumps(feedback, indent=2) + "\n")
         last = self.episodes[-10:]
+        wall = self.finished["wall_time_s"]
         return {
             "reward": self.config.reward,
             "subject": self.config.subject,
             "seed": self.config.seed,
             "steps": self.config.steps,
             "episodes": len(self.episodes),
-            "checkpoints": len(list(self.checkpoints.glob("step_*.zip"))),
-            "last_10_success_rate": round(float(np.mean([str(r["success"]) == "True" for r in last])), 3) if last else None,
-            "train_wall_time_s": round(self.wall_time, 1),
-            "steps_per_s": round(self.config.steps / self.wall_time, 1) if self.wall_time else None,
+            "checkpoints": len(list(self.snapshots.glob("step_*.zip"))),
+            "last_10_success_rate": round(float(np.mean([r["success"] for r in last])), 3) if last else None,
+            "train_wall_time_s": round(wall, 1),
+            "steps_per_s": round(self.config.steps / wall, 1) if wall else None,
             "checkpoint_time_s": round(self.checkpoint_time, 2),
             "threads": self.threads,
             "online_accuracy": feedback["online_accuracy"] if feedback else None,
             "demos": self.demos,
+            "resumed_from": self.resumed_from,
+            "replay_buffer_sha256": self.finished["replay_buffer_sha256"],
+            "weights_sha256": weights_sha256(model),
         }
 
 
@@ -377,8 +353,8 @@ def run(
         work.mkdir(parents=True, exist_ok=True)
         training = Run(config, work, feedback, threads, tensorboard)
         try:
-            training.train(progress, on_step)
-            return training.export(staging) | {"feedback_mode": feedback_mode if feedback else None}
+            model = training.train(progress, on_step)
+            return training.export(model, staging) | {"feedback_mode": feedback_mode if feedback else None}
         finally:
             training.env.close()
 

@@ -206,7 +206,9 @@ class ClutteredPickPlaceEnv(gym.Env):
             s.next_waypoint - s.eef,
             [float(s.grasped)],
         ]
-        return np.concatenate(parts).astype(np.float32)
+        # + 0 turns -0.0 into 0.0: the sign of some zero readings at reset differs between processes,
+        # and observations must be equal byte for byte for a resumed run to equal an uninterrupted one.
+        return np.concatenate(parts).astype(np.float32) + np.float32(0.0)
 
     def close(self):
         self.task.close()
