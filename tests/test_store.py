@@ -14,6 +14,7 @@ from pathlib import Path
 
 import pytest
 
+from rlihf_cli import provenance
 from rlihf_cli.errors import BadInput
 from rlihf_cli.store import MANIFEST, RECORDED_PACKAGES, Store, artefact_key
 
@@ -31,11 +32,21 @@ def write_payload(text: str):
 def test_key_is_sha256_of_canonical_json():
     config = {"b": 2, "a": [1.5, "x"], "nested": {"z": None, "y": True}}
     expected = hashlib.sha256(
-        b'{"config":{"a":[1.5,"x"],"b":2,"nested":{"y":true,"z":null}},"inputs":{"raw":"abc"},"kind":"epochs","schema_version":1}'
+        b'{"config":{"a":[1.5,"x"],"b":2,"nested":{"y":true,"z":null}},"inputs":{"raw":"abc"},"kind":"thing","schema_version":1}'
     ).hexdigest()
-    assert artefact_key("epochs", 1, config, {"raw": "abc"}) == expected
+    assert artefact_key("thing", 1, config, {"raw": "abc"}) == expected  # a kind no stage makes: no code in its key
     reordered = {"nested": {"y": True, "z": None}, "a": [1.5, "x"], "b": 2}
-    assert artefact_key("epochs", 1, reordered, {"raw": "abc"}) == expected
+    assert artefact_key("thing", 1, reordered, {"raw": "abc"}) == expected
+
+
+def test_key_of_a_stage_kind_names_its_code_and_libraries():
+    made_by = provenance.of_kind("epochs")
+    assert len(made_by.code) == 64 and set(made_by.modules) == set(provenance.MODULES["epochs"])
+    assert made_by.libraries["mne"] is not None and "torch" not in made_by.libraries
+    identity = {"kind": "epochs", "schema_version": 1, "config": {"l_freq": 1.0}, "inputs": {"raw": "abc"},
+                "code": made_by.code, "libraries": made_by.libraries}
+    expected = hashlib.sha256(json.dumps(identity, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
+    assert artefact_key("epochs", 1, {"l_freq": 1.0}, {"raw": "abc"}) == expected
 
 
 def test_changed_config_input_kind_or_schema_changes_key():
@@ -61,6 +72,8 @@ def test_produce_writes_manifest_and_reuses(tmp_path):
     manifest = json.loads((directory / MANIFEST).read_text())
     assert manifest["key"] == key and manifest["kind"] == "thing" and manifest["schema_version"] == 1
     assert manifest["config"] == {"x": 1} and manifest["inputs"] == {"raw": "r"}
+    assert manifest["full_config"] == {"x": 1}  # by default the key's config
+    assert manifest["code"] is None and manifest["libraries"] is None  # a kind no stage makes
     assert manifest["summary"] == {"items": 3}
     assert set(manifest["files"]) == {"payload.txt", "sub/more.bin"}
     assert manifest["files"]["payload.txt"] == {"sha256": hashlib.sha256(b"hello").hexdigest(), "size": 5}

@@ -394,20 +394,34 @@ def report(
 @app.command("ls")
 def list_artefacts(
     kind: Annotated[Optional[str], typer.Argument(help="Only artefacts of this kind (epochs, decoder, policy, ...).")] = None,
+    stale: Annotated[bool, typer.Option("--stale", help="Only artefacts made by other rlihf code or library versions than the installed ones, and how they differ.")] = False,
     store: StoreOption = DEFAULT_ROOT,
 ) -> None:
     """List the artefacts in the store, oldest first."""
+    from rlihf_cli.provenance import differences
+
     s = Store(store)
     if kind and kind not in s.kinds():
         raise BadInput(f"store '{store}' has no artefacts of kind '{kind}'; it has: {', '.join(s.kinds()) or 'none'}.")
-    table = Table(title=f"artefacts in {store}")
-    for column in ("kind", "key", "created", "summary"):
-        table.add_column(column)
     manifests = s.manifests(kind)
+    table = Table(title=f"{'stale ' if stale else ''}artefacts in {store}")
+    for column in ("kind", "key", "created", "made by other" if stale else "summary"):
+        table.add_column(column)
+    shown = 0
     for m in manifests:
-        table.add_row(m["kind"], m["key"][:12], m["created_at"][:19].replace("T", " "), _summary_text(m["summary"]))
-    if manifests:
+        if stale:
+            found = differences(m)
+            if not found:
+                continue
+            detail = "; ".join(found)
+        else:
+            detail = _summary_text(m["summary"])
+        table.add_row(m["kind"], m["key"][:12], m["created_at"][:19].replace("T", " "), detail)
+        shown += 1
+    if shown:
         Console().print(table)
+    elif stale and manifests:
+        err.print(f"no stale artefacts in '{store}': the installed code and libraries made all {len(manifests)}.")
     else:
         err.print(f"store '{store}' holds no artefacts.")
 

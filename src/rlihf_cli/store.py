@@ -1,8 +1,9 @@
 """Content-hashed artefact store.
 
 An artefact is identified by the sha256 of the canonical JSON of its kind, schema
-version, full configuration and input keys, so an unchanged stage is never run
-twice. Artefacts are written into a staging directory and renamed into place, so a
+version, configuration, input keys and (for the kinds a stage makes) the digest of the
+code and the versions of the libraries that compute it, so an unchanged stage is never
+run twice and a changed one never reuses a stale result. Artefacts are written into a staging directory and renamed into place, so a
 reader never sees half of one; a per-key ``flock`` makes concurrent requests for the
 same artefact compute it once.
 """
@@ -22,6 +23,7 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any, Callable, Iterator
 
+from rlihf_cli import provenance
 from rlihf_cli.errors import BadInput
 
 MANIFEST = "manifest.json"
@@ -37,10 +39,27 @@ def canonical_json(obj: Any) -> str:
     return json.dumps(obj, sort_keys=True, separators=(",", ":"), ensure_ascii=False, allow_nan=False)
 
 
-def artefact_key(kind: str, schema_version: int, config: dict, inputs: dict[str, str]) -> str:
-    """The sha256 hex digest that names an artefact."""
-    identity = {"kind": kind, "schema_version": schema_version, "config": config, "inputs": inputs}
+def identity_key(identity: dict) -> str:
+    """The sha256 hex digest of an artefact's identity: its key."""
     return hashlib.sha256(canonical_json(identity).encode("utf-8")).hexdigest()
+
+
+def _identity(kind: str, schema_version: int, config: dict, inputs: dict, made_by: provenance.Provenance | None) -> dict:
+    identity = {"kind": kind, "schema_version": schema_version, "config": config, "inputs": inputs}
+    return identity | made_by.identity() if made_by else identity
+
+
+def artefact_key(kind: str, schema_version: int, config: dict, inputs: dict[str, str]) -> str:
+    """The key of an artefact: for a kind a stage makes, the installed code and libraries are part of it."""
+    return identity_key(_identity(kind, schema_version, config, inputs, provenance.of_kind(kind)))
+
+
+def recorded_identity(manifest: dict) -> dict:
+    """The identity a manifest records, from which its key re-derives."""
+    identity = {name: manifest[name] for name in ("kind", "schema_version", "config", "inputs")}
+    if manifest.get("code") is not None:
+        identity |= {"code": manifest["code"], "libraries": manifest.get("libraries")}
+    return identity
 
 
 def sha256_file(path: Path) -> str:
@@ -125,15 +144,18 @@ class Store:
         inputs: dict[str, str],
         build: Callable[[Path, Path], dict],
         on_wait: Callable[[], None] | None = None,
+        full_config: dict | None = None,
     ) -> tuple[Path, bool]:
         """Return the artefact directory for these inputs and config, building it if absent.
 
         ``build(staging_dir, work_dir)`` writes the payload into ``staging_dir`` and returns a
         short summary; it may keep resumable partial results in ``work_dir`` (not created
-        for it), which is removed once the artefact is stored. Returns ``(directory,
-        reused)``. If ``build`` raises, nothing is stored.
+        for it), which is removed once the artefact is stored. ``full_config`` (default:
+        ``config``) is recorded in the manifest, also the fields left out of the key.
+        Returns ``(directory, reused)``. If ``build`` raises, nothing is stored.
         """
-        key = artefact_key(kind, schema_version, config, inputs)
+        made_by = provenance.of_kind(kind)
+        key = identity_key(_identity(kind, schema_version, config, inputs, made_by))
         final = self.artefact_dir(kind, key)
         if (final / MANIFEST).is_file():
             return final, True
@@ -150,7 +172,11 @@ class Store:
                     "key": key,
                     "schema_version": schema_version,
                     "config": config,
+                    "full_config": config if full_config is None else full_config,
                     "inputs": inputs,
+                    "code": made_by.code if made_by else None,
+                    "code_modules": made_by.modules if made_by else None,
+                    "libraries": made_by.libraries if made_by else None,
                     "files": payload_files(staging),
                     "versions": package_versions(),
                     "wall_time_s": round(time.perf_counter() - started, 3),
@@ -208,9 +234,18 @@ class Store:
 
     # -- checking and cleaning ----------------------------------------------
     def verify(self, manifest: dict) -> list[str]:
-        """Problems found by re-hashing the payload: an empty list means intact."""
+        """Problems found by re-deriving the key and re-hashing the payload: an empty list means intact."""
         directory = self.directory_of(manifest)
         problems = []
+        derived = identity_key(recorded_identity(manifest))
+        if derived != manifest["key"]:
+            problems.append(
+                f"{directory / MANIFEST}: key {manifest['key'][:12]} does not re-derive from the recorded kind, schema version, "
+                f"config, inputs, code and libraries (they give {derived[:12]})"
+            )
+        modules = manifest.get("code_modules")
+        if manifest.get("code") is not None and modules is not None and provenance.combined_digest(modules) != manifest["code"]:
+            problems.append(f"{directory / MANIFEST}: the code digest does not match the recorded per-module digests")
         recorded = manifest["files"]
         actual = {p.relative_to(directory).as_posix() for p in directory.rglob("*") if p.is_file()}
         for rel, meta in sorted(recorded.items()):
