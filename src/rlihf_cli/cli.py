@@ -434,37 +434,49 @@ def show(key: Annotated[str, typer.Argument(help="Artefact key or unique prefix.
 
 @app.command()
 def verify(key: Annotated[Optional[str], typer.Argument(help="Artefact key or prefix; default: every artefact.")] = None, store: StoreOption = DEFAULT_ROOT) -> None:
-    """Re-hash payload files against their manifests; exit 1 naming each damaged file."""
-    s = Store(store)
-    manifests = [s.find(key)] if key else s.manifests()
-    damaged = 0
+    """Re-derive each key from its manifest and re-hash payload files; exit 1 naming each problem."""
+    s = Store(store, warn=False)
+    manifests = s.manifests()  # also notes the artefact directories whose manifest is unreadable or missing
+    prefix = (key or "").strip().lower()
+    unreadable = {path: why for path, why in s.unreadable.items() if path.relative_to(s.root).parts[1].startswith(prefix)}
+    if key is not None:
+        readable = [m for m in manifests if m["key"].startswith(prefix)]
+        manifests = [s.find(key)] if readable or not unreadable else []
+    damaged = len(unreadable)
+    for path, why in unreadable.items():
+        err.print(f"damaged: {path}: {why}", markup=False, highlight=False, soft_wrap=True)
     for m in manifests:
         problems = s.verify(m)
         damaged += bool(problems)
         for problem in problems:
             err.print(f"damaged: {problem}", markup=False, highlight=False, soft_wrap=True)
-    err.print(f"verified {len(manifests)} artefact(s): {len(manifests) - damaged} intact, {damaged} damaged.")
+    total = len(manifests) + len(unreadable)
+    err.print(f"verified {total} artefact(s): {total - damaged} intact, {damaged} damaged.")
     if damaged:
         raise typer.Exit(1)
 
 
 @app.command()
 def gc(
-    keep_latest: Annotated[Optional[int], typer.Option(help="Keep only the N newest artefacts of each kind.")] = None,
+    keep_latest: Annotated[Optional[int], typer.Option(help="Keep only the N newest artefacts of each kind (and the inputs of every kept one).")] = None,
     kind: Annotated[Optional[str], typer.Option(help="With --keep-latest: only this kind.")] = None,
-    work: Annotated[bool, typer.Option(help="Also remove unfinished, resumable work.")] = False,
+    work: Annotated[bool, typer.Option(help="Also remove unfinished, resumable work (not that of a run in progress).")] = False,
     dry_run: Annotated[bool, typer.Option(help="Only list what would be removed.")] = False,
     store: StoreOption = DEFAULT_ROOT,
 ) -> None:
-    """Remove staging debris of crashed writers and, if asked, old artefacts."""
+    """Remove staging debris of crashed writers and, if asked, old artefacts; what another process is using is skipped."""
     if keep_latest is not None and keep_latest < 0:
         raise BadInput(f"--keep-latest {keep_latest} must be zero or more.")
     if kind and keep_latest is None:
         raise BadInput("--kind only applies together with --keep-latest N.")
-    removed = Store(store).gc(keep_latest=keep_latest, kind=kind, work=work, dry_run=dry_run)
-    for path in removed:
-        err.print(("would remove " if dry_run else "removed ") + str(path), markup=False, highlight=False)
-    err.print(f"{'would remove' if dry_run else 'removed'} {len(removed)} item(s).")
+    done = Store(store).gc(keep_latest=keep_latest, kind=kind, work=work, dry_run=dry_run)
+    for path in done.skipped:
+        err.print(f"skipped {path}: in use by another process", markup=False, highlight=False, soft_wrap=True)
+    for path in done.removed:
+        err.print(("would remove " if dry_run else "removed ") + str(path), markup=False, highlight=False, soft_wrap=True)
+    if done.leftover:
+        err.print(f"emptied {len(done.leftover)} item(s) an interrupted gc or write left in the trash.", markup=False, highlight=False)
+    err.print(f"{'would remove' if dry_run else 'removed'} {len(done.removed)} item(s), skipped {len(done.skipped)} in use.")
 
 
 def main() -> None:

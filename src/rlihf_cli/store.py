@@ -3,21 +3,25 @@
 An artefact is identified by the sha256 of the canonical JSON of its kind, schema
 version, configuration, input keys and (for the kinds a stage makes) the digest of the
 code and the versions of the libraries that compute it, so an unchanged stage is never
-run twice and a changed one never reuses a stale result. Artefacts are written into a staging directory and renamed into place, so a
-reader never sees half of one; a per-key ``flock`` makes concurrent requests for the
-same artefact compute it once.
+run twice and a changed one never reuses a stale result. Artefacts are written into a
+staging directory, synced to disk and renamed into place, so a reader never sees half
+of one, even after a power loss; a per-key ``flock`` makes concurrent requests for the
+same artefact compute it once. Removal renames into ``.trash/`` first, so an interrupted
+``gc`` leaves whole artefacts or none.
 """
 
 from __future__ import annotations
 
+import contextlib
 import fcntl
 import hashlib
 import json
 import os
-import shutil
+import sys
 import time
 import uuid
 from contextlib import contextmanager
+from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from importlib import metadata
 from pathlib import Path
@@ -25,11 +29,13 @@ from typing import Any, Callable, Iterator
 
 from rlihf_cli import provenance
 from rlihf_cli.errors import BadInput
+from rlihf_cli.faults import crash_point
 
 MANIFEST = "manifest.json"
 STAGING = ".staging"
 LOCKS = ".locks"
 WORK = ".work"
+TRASH = ".trash"
 RECORDED_PACKAGES = ("rlihf", "torch", "stable-baselines3", "robosuite", "mujoco", "mne", "numpy")
 DEFAULT_ROOT = Path("artifacts")
 
@@ -62,6 +68,60 @@ def recorded_identity(manifest: dict) -> dict:
     return identity
 
 
+def read_manifest(path: Path) -> dict:
+    """A manifest's content; ValueError (saying why) if it is unreadable, truncated or incomplete."""
+    try:
+        manifest = json.loads(Path(path).read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
+        raise ValueError(f"unreadable manifest ({error})") from None
+    if not isinstance(manifest, dict):
+        raise ValueError("the manifest is not a JSON object")
+    missing = [n for n in ("kind", "key", "schema_version", "config", "inputs", "files", "created_at") if n not in manifest]
+    if missing:
+        raise ValueError(f"the manifest lacks {', '.join(missing)}")
+    return manifest
+
+
+def fsync_path(path: Path) -> None:
+    """Flush a file's data, or a directory's entries, to the disk."""
+    fd = os.open(path, os.O_RDONLY | (os.O_DIRECTORY if Path(path).is_dir() else 0))
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def fsync_tree(directory: Path) -> None:
+    """fsync every file and directory below ``directory``, and ``directory`` itself, last."""
+    for dirpath, _, filenames in os.walk(directory, topdown=False):
+        for name in filenames:
+            fsync_path(Path(dirpath) / name)
+        fsync_path(Path(dirpath))
+
+
+def delete_tree(path: Path, crash_point_name: str | None = None) -> None:
+    """Delete a file or directory tree bottom-up; what another process deleted first is fine.
+
+    ``crash_point_name`` is passed after each deleted file, for crash tests.
+    """
+    path = Path(path)
+    if not path.is_dir() or path.is_symlink():
+        path.unlink(missing_ok=True)
+        return
+    for dirpath, dirnames, filenames in os.walk(path, topdown=False):
+        for name in filenames:
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(os.path.join(dirpath, name))
+            if crash_point_name:
+                crash_point(crash_point_name)
+        for name in dirnames:
+            sub = os.path.join(dirpath, name)
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(sub) if os.path.islink(sub) else os.rmdir(sub)
+    with contextlib.suppress(FileNotFoundError):
+        os.rmdir(path)
+
+
 def sha256_file(path: Path) -> str:
     with open(path, "rb") as fh:
         return hashlib.file_digest(fh, "sha256").hexdigest()  # reads into one reused buffer, GIL released
@@ -71,14 +131,17 @@ def sha256_file(path: Path) -> str:
 def replace_atomically(path: Path) -> Iterator[Path]:
     """Yield a temporary path beside ``path``; on success it is renamed onto ``path``.
 
-    Readers see the old file or the whole new one, never half of one; a crash leaves
-    at most a stray temporary file, which is removed if the write raised.
+    Readers see the old file or the whole new one, never half of one, also after a power
+    loss (the file is synced before the rename, its directory after); a crash leaves at
+    most a stray temporary file, which is removed if the write raised.
     """
     path = Path(path)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     try:
         yield tmp
+        fsync_path(tmp)
         os.replace(tmp, path)
+        fsync_path(path.parent)
     finally:
         tmp.unlink(missing_ok=True)
 
@@ -104,11 +167,23 @@ def payload_files(directory: Path) -> dict[str, dict[str, Any]]:
     return files
 
 
+@dataclass
+class Collected:
+    """What one ``gc`` did."""
+
+    removed: list[Path] = field(default_factory=list)  # moved into the trash and deleted (dry run: would be)
+    skipped: list[Path] = field(default_factory=list)  # in use: another process holds its key's lock
+    leftover: list[Path] = field(default_factory=list)  # trash an interrupted gc or write left, now emptied
+
+
 class Store:
     """A directory of artefacts laid out as ``<root>/<kind>/<key>/``."""
 
-    def __init__(self, root: Path | str = DEFAULT_ROOT):
+    def __init__(self, root: Path | str = DEFAULT_ROOT, warn: bool = True):
         self.root = Path(root)
+        self.warn = warn  # say on stderr, once per path, which damaged entries a listing skips
+        self.unreadable: dict[Path, str] = {}  # damaged entries the latest listing of their kind skipped, and why
+        self._warned: set[Path] = set()
 
     # -- paths --------------------------------------------------------------
     def artefact_dir(self, kind: str, key: str) -> Path:
@@ -118,7 +193,7 @@ class Store:
         """Scratch space that survives interruption, so a rerun resumes there."""
         return self.root / WORK / key
 
-    # -- writing ------------------------------------------------------------
+    # -- locking ------------------------------------------------------------
     @contextmanager
     def lock(self, key: str, on_wait: Callable[[], None] | None = None) -> Iterator[None]:
         """Hold the per-key lock; a second process blocks here until the first is done."""
@@ -135,6 +210,41 @@ class Store:
                 yield
             finally:
                 fcntl.flock(fh, fcntl.LOCK_UN)
+
+    @contextmanager
+    def try_lock(self, key: str) -> Iterator[bool]:
+        """Hold the per-key lock if it is free; yields False (holding nothing) if a process has it."""
+        lock_dir = self.root / LOCKS
+        lock_dir.mkdir(parents=True, exist_ok=True)
+        with open(lock_dir / f"{key}.lock", "a+") as fh:
+            try:
+                fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                held = True
+            except BlockingIOError:
+                held = False
+            try:
+                yield held
+            finally:
+                if held:
+                    fcntl.flock(fh, fcntl.LOCK_UN)
+
+    # -- writing ------------------------------------------------------------
+    def _complete(self, directory: Path) -> bool:
+        try:
+            read_manifest(directory / MANIFEST)
+            return True
+        except ValueError:
+            return False
+
+    def to_trash(self, path: Path) -> Path:
+        """Rename ``path`` into the store's trash (atomic: it is whole where it was, or gone)."""
+        trash = self.root / TRASH
+        trash.mkdir(parents=True, exist_ok=True)
+        target = trash / f"{path.parent.name}.{path.name}.{uuid.uuid4().hex[:8]}"
+        os.rename(path, target)
+        fsync_path(trash)
+        fsync_path(path.parent)
+        return target
 
     def produce(
         self,
@@ -157,10 +267,10 @@ class Store:
         made_by = provenance.of_kind(kind)
         key = identity_key(_identity(kind, schema_version, config, inputs, made_by))
         final = self.artefact_dir(kind, key)
-        if (final / MANIFEST).is_file():
+        if self._complete(final):
             return final, True
         with self.lock(key, on_wait):
-            if (final / MANIFEST).is_file():  # another process built it while we waited
+            if self._complete(final):  # another process built it while we waited
                 return final, True
             staging = self.root / STAGING / f"{key}.{os.getpid()}.{uuid.uuid4().hex[:8]}"
             staging.mkdir(parents=True)
@@ -184,12 +294,21 @@ class Store:
                     "summary": summary,
                 }
                 (staging / MANIFEST).write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n")
-                final.parent.mkdir(parents=True, exist_ok=True)
+                fsync_tree(staging)
+                if not final.parent.is_dir():
+                    final.parent.mkdir(parents=True, exist_ok=True)
+                    fsync_path(self.root)
+                debris = self.to_trash(final) if final.exists() or final.is_symlink() else None  # no readable manifest: no artefact
                 os.rename(staging, final)
+                fsync_path(final.parent)
+                fsync_path(staging.parent)
             except BaseException:
-                shutil.rmtree(staging, ignore_errors=True)
+                delete_tree(staging)
                 raise
-            shutil.rmtree(self.work_dir(key), ignore_errors=True)
+            if debris is not None:
+                delete_tree(debris)
+            if self.work_dir(key).exists():
+                delete_tree(self.to_trash(self.work_dir(key)))
         return final, False
 
     # -- reading ------------------------------------------------------------
@@ -198,17 +317,32 @@ class Store:
             return []
         return sorted(p.name for p in self.root.iterdir() if p.is_dir() and not p.name.startswith("."))
 
+    def _skip(self, path: Path, reason: str) -> None:
+        if self.warn and path not in self._warned:
+            sys.stderr.write(f"warning: skipping {path}: {reason}\n")
+            sys.stderr.flush()
+            self._warned.add(path)
+        self.unreadable[path] = reason
+
     def manifests(self, kind: str | None = None) -> list[dict]:
-        """Every complete artefact's manifest, oldest first."""
+        """Every complete artefact's manifest, oldest first; damaged entries are skipped and noted."""
         found = []
-        for k in [kind] if kind else self.kinds():
+        scanned = [kind] if kind else self.kinds()
+        self.unreadable = {p: why for p, why in self.unreadable.items() if p.relative_to(self.root).parts[0] not in scanned}
+        for k in scanned:
             kind_dir = self.root / k
             if not kind_dir.is_dir():
                 continue
-            for directory in kind_dir.iterdir():
-                manifest_path = directory / MANIFEST
-                if manifest_path.is_file():
-                    found.append(json.loads(manifest_path.read_text()))
+            for directory in sorted(kind_dir.iterdir()):
+                if not directory.is_dir():
+                    continue
+                if not (directory / MANIFEST).exists():
+                    self._skip(directory, f"no {MANIFEST} (debris of an interrupted write or gc; `rlihf gc` removes it)")
+                    continue
+                try:
+                    found.append(read_manifest(directory / MANIFEST))
+                except ValueError as error:
+                    self._skip(directory / MANIFEST, str(error))
         return sorted(found, key=lambda m: m["created_at"])
 
     def find(self, prefix: str, kind: str | None = None) -> dict:
@@ -260,37 +394,57 @@ class Store:
             problems.append(f"{directory / rel}: not listed in the manifest")
         return problems
 
-    def _unlocked(self, key: str) -> bool:
-        """True if no process holds the lock for ``key`` (so its staging is stale)."""
-        lock_path = self.root / LOCKS / f"{key}.lock"
-        if not lock_path.exists():
-            return True
-        with open(lock_path, "a+") as fh:
-            try:
-                fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except BlockingIOError:
-                return False
-            fcntl.flock(fh, fcntl.LOCK_UN)
-            return True
+    def _unneeded(self, keep_latest: int, kind: str | None) -> list[dict]:
+        """All but the newest ``keep_latest`` artefacts of each kind, less every input (transitively) of one kept."""
+        everything = self.manifests()
+        doomed: dict[str, dict] = {}
+        for k in [kind] if kind else self.kinds():
+            of_kind = [m for m in everything if m["kind"] == k]
+            doomed |= {m["key"]: m for m in of_kind[: max(0, len(of_kind) - keep_latest)]}
+        kept = [m for m in everything if m["key"] not in doomed]
+        while kept:
+            for value in kept.pop()["inputs"].values():
+                for key in value if isinstance(value, list) else [value]:
+                    if key in doomed:
+                        kept.append(doomed.pop(key))
+        return sorted(doomed.values(), key=lambda m: m["created_at"])
 
-    def gc(self, keep_latest: int | None = None, kind: str | None = None, work: bool = False, dry_run: bool = False) -> list[Path]:
+    def gc(self, keep_latest: int | None = None, kind: str | None = None, work: bool = False, dry_run: bool = False) -> Collected:
         """Remove staging debris of dead writers, and optionally old artefacts and stale work.
 
-        With ``keep_latest=N`` only the N newest artefacts of each kind (or of ``kind``)
-        are kept. With ``work=True`` unfinished resumable work is removed too.
-        Returns what was (or, with ``dry_run``, would be) removed.
+        With ``keep_latest=N`` only the N newest artefacts of each kind (or of ``kind``) are
+        kept, and the inputs of every kept one. With ``work=True`` unfinished resumable work
+        is removed too. Each entry is removed under its key's lock, taken without waiting (a
+        key in use is skipped), by a rename into the trash, which is emptied last; so an
+        interrupted gc leaves every artefact whole or gone, and the next gc finishes the job.
+        Artefact directories without a manifest (debris) are removed too.
         """
-        doomed: list[Path] = []
-        staging_root = self.root / STAGING
-        if staging_root.is_dir():
-            doomed += [p for p in sorted(staging_root.iterdir()) if self._unlocked(p.name.split(".")[0])]
+        trash = self.root / TRASH
+        done = Collected(leftover=sorted(trash.iterdir()) if trash.is_dir() and not dry_run else [])
+        candidates: list[tuple[str, Path]] = []  # (key whose lock guards it, path)
+        if (self.root / STAGING).is_dir():
+            candidates += [(p.name.split(".")[0], p) for p in sorted((self.root / STAGING).iterdir())]
+        for k in self.kinds():
+            candidates += [(p.name, p) for p in sorted((self.root / k).iterdir()) if p.is_dir() and not (p / MANIFEST).exists()]
         if work and (self.root / WORK).is_dir():
-            doomed += [p for p in sorted((self.root / WORK).iterdir()) if self._unlocked(p.name)]
+            candidates += [(p.name, p) for p in sorted((self.root / WORK).iterdir())]
         if keep_latest is not None:
-            for k in [kind] if kind else self.kinds():
-                manifests = self.manifests(k)
-                doomed += [self.directory_of(m) for m in manifests[: max(0, len(manifests) - keep_latest)]]
-        if not dry_run:
-            for path in doomed:
-                shutil.rmtree(path, ignore_errors=True)
-        return doomed
+            candidates += [(m["key"], self.directory_of(m)) for m in self._unneeded(keep_latest, kind)]
+        for key, path in candidates:
+            with self.try_lock(key) as held:
+                if not held:
+                    done.skipped.append(path)
+                    continue
+                if dry_run:
+                    done.removed.append(path)
+                    continue
+                if not (path.exists() or path.is_symlink()):  # another gc took it meanwhile
+                    continue
+                crash_point("gc:locked")
+                self.to_trash(path)
+                crash_point("gc:after-rename")
+                done.removed.append(path)
+        if not dry_run and trash.is_dir():
+            for entry in sorted(trash.iterdir()):
+                delete_tree(entry, "gc:deleting")
+        return done
