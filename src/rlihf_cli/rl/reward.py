@@ -12,7 +12,7 @@ from __future__ import annotations
 import gymnasium as gym
 
 from rlihf_cli.rl.feedback import EpochSampler, WeightSchedule
-from rlihf_cli.sim.observer import ObserverConfig, judge
+from rlihf_cli.sim.observer import Observer, ObserverConfig
 
 TRAINING_REWARDS = ("sparse", "dense", "rlihf")
 
@@ -35,17 +35,23 @@ class TrainingReward(gym.Wrapper):
         if mode == "rlihf" and (sampler is None or feedback is None or schedule is None):
             raise ValueError("the rlihf reward needs an epoch sampler, a feedback channel and a w_hf schedule")
         self.mode = mode
-        self.observer = observer
+        self.observer = Observer(observer)
         self.sampler = sampler
         self.feedback = feedback
         self.schedule = schedule
         self.steps = 0
         """Training steps taken through this wrapper (the w_hf schedule's clock)."""
 
+    def reset(self, **kwargs):
+        """The observer starts watching where the policy starts (after any expert start)."""
+        observation, info = self.env.reset(**kwargs)
+        task = self.env.unwrapped
+        self.observer.reset(task.path, task.state)
+        return observation, info
+
     def step(self, action):
-        previous = self.env.unwrapped.state
         observation, _, terminated, truncated, info = self.env.step(action)
-        judgement = judge(previous, self.env.unwrapped.state, self.observer)
+        judgement = self.observer.judge(self.env.unwrapped.state)
         record = {"error": judgement.error, "reason": judgement.reason}
         if self.mode == "rlihf":
             epoch = self.sampler.draw(judgement.error)

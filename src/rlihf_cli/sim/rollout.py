@@ -16,7 +16,7 @@ from rlihf_cli.progress import Progress, Silent
 from rlihf_cli.sim import metrics
 from rlihf_cli.sim.env import ClutteredPickPlaceEnv, TaskConfig, make_env
 from rlihf_cli.sim.expert import ScriptedExpert
-from rlihf_cli.sim.observer import ObserverConfig, judge
+from rlihf_cli.sim.observer import Observer, ObserverConfig
 
 Policy = Callable[[np.ndarray], np.ndarray]
 PolicyFactory = Callable[[ClutteredPickPlaceEnv, int], Policy]
@@ -79,18 +79,19 @@ def rollout(
     observation, _ = env.reset(seed=seed)
     task: ClutteredPickPlaceEnv = env.unwrapped
     policy = make_policy(task, seed)
+    watcher = Observer(observer)
+    watcher.reset(task.path, task.state)
     eef, contacts, clearances, errors = [task.state.eef], [], [], []
     rewards: dict[str, list[float]] = {}
     done = False
     while not done:
-        previous = task.state
         observation, _, terminated, truncated, info = env.step(policy(observation))
         done = terminated or truncated
         state = task.state
         eef.append(state.eef)
         contacts.append(state.in_contact)
         clearances.append(state.clearances)
-        errors.append(judge(previous, state, observer).error)
+        errors.append(watcher.judge(state).error)
         for mode, value in info["rewards"].items():
             rewards.setdefault(mode, []).append(value)
         progress.advance()
