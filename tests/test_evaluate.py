@@ -66,6 +66,8 @@ def test_evaluate_command_prints_one_key_per_policy_and_refuses_bad_input(traine
         (("--store", empty), "no policy artefacts"),
         (("--store", store.root, "--policy", "oracle"), "oracle"),
         (("--store", store.root, "--jobs", "0"), "--jobs"),
+        (("--store", store.root, "--policy", "random", "--task-of", "ffffffff"), "ffffffff"),
+        (("--store", store.root, "--task-of", policy.key[:8]), "--task-of"),
     ]:
         code, out, err = cli("evaluate", *args, "--quiet")
         assert code == 2 and fragment in err and out == "", (args, err)
@@ -90,3 +92,35 @@ def test_worker_processes_give_the_same_rollouts_as_one_process(trained, tmp_pat
     assert arrays1.keys() == arrays2.keys() and len(arrays1) == 2 * 2 * len(targets)
     assert all(np.array_equal(arrays1[k], arrays2[k]) for k in arrays1)
     assert not np.array_equal(arrays1["step_100_rollout_0_eef"], arrays1["step_100_rollout_1_eef"])  # the seeds differ
+
+
+def test_references_are_evaluated_in_the_task_the_policies_were_trained_in(trained, cli):
+    store, policy = trained  # a dense policy trained at horizon 60
+    code, out, err = cli("evaluate", "--store", store.root, "--policy", "random", "--rollouts", "1", "--quiet")
+    assert code == 0, err
+    beside = Evaluation.resolve(store, out.strip())
+    assert beside.config["task"]["scene"]["horizon"] == 60 and [r["steps"] for r in beside.rows()] == [60]
+    assert evaluate_reference("random", store, EvaluationConfig(rollouts=1), task=SHORT_TASK).key == beside.key
+    code, out, _ = cli("evaluate", "--store", store.root, "--policy", "random", "--task-of", policy.key[:8], "--rollouts", "1", "--quiet")
+    assert code == 0 and out.split() == [beside.key]  # named explicitly: the same task, the same evaluation
+    # the dense shaping does not change the evaluation task, so the reference's key does not depend on it
+    from dataclasses import replace
+
+    reshaped = replace(SHORT_TASK, rewards=replace(SHORT_TASK.rewards, reach_scales=(2.0,)))
+    assert evaluate_reference("random", store, EvaluationConfig(rollouts=1), task=reshaped).key == beside.key
+
+
+def test_references_beside_policies_of_several_tasks_need_task_of():
+    from types import SimpleNamespace
+
+    from rlihf_cli.errors import BadInput
+    from rlihf_cli.rl.evaluate import evaluation_task, reference_task
+
+    def policy(key, task):
+        return SimpleNamespace(key=key * 64, config={"task": task.to_dict()})
+
+    long, short = TaskConfig(), SHORT_TASK
+    assert reference_task([policy("a", short), policy("b", short)]) == evaluation_task(short.to_dict())
+    assert reference_task([]) == TaskConfig()
+    with pytest.raises(BadInput, match=r"2 different tasks \(aaaaaaaa, cccccccc; bbbbbbbb\); pass --task-of KEY"):
+        reference_task([policy("a", short), policy("b", long), policy("c", short)])

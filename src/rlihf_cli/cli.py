@@ -326,6 +326,7 @@ def train(
 @app.command()
 def evaluate(
     policy: Annotated[Optional[list[str]], typer.Option("--policy", help="Policy key or prefix, or expert / random; repeatable. Default: every policy in the store.")] = None,
+    task_of: Annotated[Optional[str], typer.Option("--task-of", help="Policy key or prefix whose task the expert and random references are evaluated in; default: the task the named policies, else every policy in the store, share.")] = None,
     rollouts: Annotated[int, typer.Option(help="Rollouts per checkpoint (deterministic policy).")] = 5,
     seed_base: Annotated[int, typer.Option(help="Rollout i starts from seed seed_base + i, apart from training seeds.")] = 1_000_000,
     jobs: Annotated[int, typer.Option(help="Worker processes rolling out a policy's checkpoints at once (the results do not depend on it).")] = 1,
@@ -345,11 +346,24 @@ def evaluate(
     if not names:
         raise BadInput(f"store '{s.root}' has no policy artefacts; run `rlihf train` first or pass --policy expert.")
     targets = [n if n in stage.REFERENCE_POLICIES else Policy.resolve(s, n) for n in names]  # resolve all before any work
+    trained = [t for t in targets if not isinstance(t, str)]
+    task = None
+    if task_of and len(trained) == len(targets):
+        raise BadInput("--task-of names the task of the expert and random references; pass --policy expert or --policy random with it.")
+    if len(trained) < len(targets):  # the references: in the named policy's task, else in the one the policies share
+        if task_of:
+            beside = [Policy.resolve(s, task_of)]
+        else:
+            beside = trained or [Policy.load(s.directory_of(m)) for m in s.manifests(Policy.kind)]
+        task = stage.reference_task(beside)
+        if not quiet and beside:
+            err.print(f"references in the task of policy {beside[0].key[:8]}" + (f" (and {len(beside) - 1} more)" if len(beside) > 1 else "")
+                      + f": {task.scene.action} control, horizon {task.scene.horizon}")
     evaluations = []
     with _progress(quiet, "steps") as progress:
         for target in targets:
             if isinstance(target, str):
-                evaluations.append(stage.evaluate_reference(target, s, config, progress=progress))
+                evaluations.append(stage.evaluate_reference(target, s, config, task, progress=progress))
             else:
                 evaluations.append(stage.evaluate_policy(target, s, config, progress=progress, jobs=jobs))
     if not quiet:

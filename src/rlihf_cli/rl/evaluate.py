@@ -2,15 +2,16 @@
 
 Each checkpoint gets ``rollouts`` episodes with the deterministic policy, in an evaluation
 environment whose seeds lie apart from any training seed; the scripted expert and random
-actions are evaluated the same way as reference rows. Per rollout the stage records the
-thesis's metrics and the end-effector trajectory, so that the report (and anyone else) can
-recompute them.
+actions are evaluated the same way as reference rows, in the task the policies they stand
+beside were trained in (:func:`reference_task`). Per rollout the stage records the thesis's
+metrics and the end-effector trajectory, so that the report (and anyone else) can recompute
+them.
 """
 
 from __future__ import annotations
 
 import csv
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -20,8 +21,9 @@ from rlihf_cli.errors import BadInput
 from rlihf_cli.progress import Progress, Silent
 from rlihf_cli.sim.env import TaskConfig, make_env
 from rlihf_cli.sim.observer import ObserverConfig
+from rlihf_cli.sim.rewards import DENSE_ONLY_FIELDS, RewardConfig
 from rlihf_cli.sim.rollout import POLICIES, Episode, rollout
-from rlihf_cli.store import Store
+from rlihf_cli.store import Store, canonical_json
 
 REFERENCE_POLICIES = tuple(POLICIES)  # expert, random
 
@@ -41,6 +43,38 @@ class EvaluationConfig:
     def check(self) -> None:
         if self.rollouts < 1:
             raise BadInput(f"--rollouts must be at least 1, not {self.rollouts}.")
+
+
+def evaluation_task(recorded: dict) -> TaskConfig:
+    """The task an artefact's recorded task dict is evaluated in, in one canonical form.
+
+    Fields that older records leave out are filled in as those runs used them, and the dense
+    reward's shaping is set to its defaults: evaluation scores the unified reward, which does
+    not read it. So a sparse, a dense and an RLIHF policy of one scene share one evaluation
+    task, and a reference evaluated in it has one key whichever of them it was taken from.
+    """
+    task = TaskConfig.from_dict(recorded)
+    defaults = RewardConfig()
+    return replace(task, rewards=replace(task.rewards, **{name: getattr(defaults, name) for name in DENSE_ONLY_FIELDS}))
+
+
+def reference_task(policies: list[Policy]) -> TaskConfig:
+    """The one task the references are evaluated in beside these policies: theirs (the default
+    task when there are none); refused when they were trained in different tasks."""
+    keys_of: dict[str, list[str]] = {}
+    tasks: dict[str, TaskConfig] = {}
+    for policy in policies:
+        task = evaluation_task(policy.config["task"])
+        name = canonical_json(task.to_dict())
+        tasks[name] = task
+        keys_of.setdefault(name, []).append(policy.key[:8])
+    if len(tasks) > 1:
+        groups = "; ".join(", ".join(keys) for keys in keys_of.values())
+        raise BadInput(
+            f"the policies were trained in {len(tasks)} different tasks ({groups}); "
+            "pass --task-of KEY to name the policy whose task the expert and random references are evaluated in."
+        )
+    return next(iter(tasks.values())) if tasks else TaskConfig()
 
 
 def sb3_policy(model):
@@ -155,12 +189,13 @@ def evaluate_policy(policy: Policy, store: Store, config: EvaluationConfig, prog
 
 def evaluate_reference(name: str, store: Store, config: EvaluationConfig, task: TaskConfig | None = None,
                        progress: Progress | None = None) -> Evaluation:
-    """The scripted expert or random actions, evaluated like a policy with one checkpoint at step 0."""
+    """The scripted expert or random actions, evaluated like a policy with one checkpoint at step 0,
+    in ``task`` (default: the default task; see :func:`reference_task` for the policies' one)."""
     progress = progress or Silent()
     config.check()
     if name not in REFERENCE_POLICIES:
         raise BadInput(f"--policy {name!r} is neither an artefact key nor one of {', '.join(REFERENCE_POLICIES)}.")
-    task = task or TaskConfig()
+    task = evaluation_task((task or TaskConfig()).to_dict())
 
     def build(staging: Path, work: Path) -> dict:
         return _evaluate([(0, name)], task, config, ObserverConfig(), progress, name, staging) | {"policy": name, "reward": name}
