@@ -397,7 +397,9 @@ def report(
         summary = result.summary
         err.print(f"report {result.key[:12]}" + (" (reused)" if result.reused else "") +
                   f": {summary['runs']} runs, {summary['references']} references; conditions {', '.join(summary['conditions'])}"
-                  + (f"; missing {', '.join(summary['missing'])}" if summary["missing"] else "") + f" -> {out / 'report.html'}",
+                  + (f"; missing {', '.join(summary['missing'])}" if summary["missing"] else "")
+                  + (f"; left out {len(summary['left_out'])} reference evaluation(s) in other tasks" if summary.get("left_out") else "")
+                  + f" -> {out / 'report.html'}",
                   markup=False, highlight=False, soft_wrap=True)
     _emit_key(result.key)
 

@@ -19,15 +19,30 @@ from pathlib import Path
 from rlihf_cli.artefacts import Decoder, Report
 from rlihf_cli.errors import BadInput
 from rlihf_cli.report import figures
-from rlihf_cli.report.results import MAIN_W_HF, TABLE_METRICS, check_comparable, collect_runs, comparisons, condition_name, find_evaluations, phase_table
+from rlihf_cli.report.results import (
+    DECODER_ACCURACY_COLUMNS, MAIN_W_HF, TABLE_METRICS, check_comparable, collect_runs, comparisons, condition_name, decoder_accuracy_rows,
+    feedback_sources, find_evaluations, match_references, phase_table,
+)
 from rlihf_cli.report.stats import MIN_RUNS, phases_for
 from rlihf_cli.sim.env import TaskConfig
 from rlihf_cli.sim.scene import make_task, obstacle_boxes
 from rlihf_cli.store import Store, package_versions
 
 THESIS_STEPS = 150_000
+DECODER_ACCURACY = "decoder_accuracy.csv"
+CONTENTS = 3
+"""What a report holds, in its key: raised when that changes, so that older reports are built anew."""
+FIG5_CAPTION = (
+    "Fig. 5: decoder accuracy per subject. Held-out fold: the accuracy, on all of the subject's recorded epochs, of the "
+    "leave-one-subject-out fold trained without that subject (the fold that gives the subject's feedback). Online: during "
+    "RLIHF training, the share of control steps on which that fold's judgement (p_error >= 0.5) matched the simulated "
+    "observer's label, where each step replays one of the subject's recorded epochs of the labelled class (mean over the "
+    "subject's runs). Online accuracy therefore scores the same fold on the same held-out recordings, redrawn in the class "
+    "mix the policy's behaviour produced, not on new EEG; its balanced form is in decoder_accuracy.csv. One pair of bars per "
+    "decoder and replayed epoch set; markers: the LDA baseline on the same folds."
+)
 FIGURES = {"fig4_return_per_subject.png": "Fig. 4: evaluation return per subject",
-           "fig5_decoder_accuracy.png": "Fig. 5: decoder accuracy, pretraining vs online",
+           "fig5_decoder_accuracy.png": FIG5_CAPTION,
            "fig6_feedback_weight.png": "Fig. 6: effect of the feedback weight",
            "fig7_trajectories.png": "End-effector paths seen from above, against the ideal path and the obstacles"}
 
@@ -53,6 +68,7 @@ def build(store: Store, evaluation_keys: list[str] | None, staging: Path) -> dic
     runs = sorted(collect_runs(store, evaluation_keys), key=lambda r: (r.is_reference, r.condition, str(r.subject), r.seed or 0))
     if not runs:
         raise BadInput(f"store '{store.root}' has no evaluations; run `rlihf evaluate` first.")
+    runs, left_out = match_references(runs)
     check_comparable(runs)
     trained = [r for r in runs if not r.is_reference]
     main = condition_name("rlihf", MAIN_W_HF)
@@ -69,8 +85,9 @@ def build(store: Store, evaluation_keys: list[str] | None, staging: Path) -> dic
     )
     run_rows = [[r.condition, str(r.subject or "–"), str(r.seed if r.seed is not None else "–"),
                  str(r.policy.config["steps"]) if r.policy else "–", str(len({x["step"] for x in r.rows})),
-                 str(len(r.rows)), r.policy.key[:12] if r.policy else "–", r.evaluation.key[:12]] for r in runs]
-    run_header = ["condition", "subject", "seed", "steps", "checkpoints", "rollouts", "policy", "evaluation"]
+                 str(len(r.rows)), r.policy.key[:12] if r.policy else "–", r.evaluation.key[:12],
+                 r.inputs.get("decoder", "–")[:12], r.inputs.get("epochs", "–")[:12]] for r in runs]
+    run_header = ["condition", "subject", "seed", "steps", "checkpoints", "rollouts", "policy", "evaluation", "decoder", "epoch set"]
 
     # the phase table, in thirds of the budget (the thesis's 0-50k, 50k-100k, 100k-150k at 150k steps)
     phases = phases_for(max(steps) if steps else THESIS_STEPS)
@@ -103,11 +120,21 @@ def build(store: Store, evaluation_keys: list[str] | None, staging: Path) -> dic
     with open(staging / Report.TESTS, "w", newline="") as fh:
         csv.writer(fh).writerows([test_header, *test_rows])
 
+    # the decoders behind the RLIHF runs, every one of them (Fig. 5)
+    sources = feedback_sources(runs)
+    metrics_of = {decoder: Decoder.resolve(store, decoder).metrics() for decoder in sorted({d for d, _ in sources})}
+    accuracy = decoder_accuracy_rows(runs, metrics_of)
+    with open(staging / DECODER_ACCURACY, "w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=DECODER_ACCURACY_COLUMNS)
+        writer.writeheader()
+        writer.writerows(accuracy)
+    accuracy_header = ["decoder", "epoch set", "subject", "held-out fold", "LDA", "online", "online balanced", "runs"]
+    accuracy_rows = [[r["decoder"][:12], r["epochs"][:12], r["subject"], _fmt(r["held_out_accuracy"]), _fmt(r["lda_accuracy"]),
+                      _fmt(r["online_accuracy"]), _fmt(r["online_balanced_accuracy"]), str(r["online_runs"])] for r in accuracy]
+
     # the figures
-    decoder_keys = sorted({r.policy.manifest["inputs"]["decoder"] for r in trained if "decoder" in r.policy.manifest["inputs"]})
-    decoder_metrics = Decoder.resolve(store, decoder_keys[0]).metrics() if decoder_keys else []
     figures.return_curves_per_subject(runs, staging / "fig4_return_per_subject.png")
-    figures.decoder_accuracy(runs, decoder_metrics, staging / "fig5_decoder_accuracy.png")
+    figures.decoder_accuracy(accuracy, staging / "fig5_decoder_accuracy.png")
     figures.feedback_weight_curves(runs, staging / "fig6_feedback_weight.png")
     task = TaskConfig.from_dict(trained[0].policy.config["task"]) if trained else TaskConfig()
     scene = make_task(task.scene)
@@ -123,6 +150,8 @@ def build(store: Store, evaluation_keys: list[str] | None, staging: Path) -> dic
                           f"Conditions present: {', '.join(present)}." + (f" Missing: {', '.join(missing)}." if missing else ""),
                           f"Subjects: {', '.join(sorted({str(r.subject) for r in trained if r.subject})) or '–'}; seeds: {', '.join(sorted({str(r.seed) for r in trained})) or '–'}.",
                           "Versions: " + ", ".join(f"{k} {v}" for k, v in versions.items() if v),
+                          *([f"Left out: {', '.join(f'{r.condition} evaluation {r.evaluation.key[:12]}' for r in left_out)}, "
+                             "evaluated in another task than the policies'."] if left_out else []),
                           ("table", run_header, run_rows)]),
         ("Phase table", ["Mean ± std over runs (subject × seed) of each run's mean over its evaluation points in the phase ("
                          + ", ".join(f"{name} {lo}-{hi}" for name, lo, hi in phases)
@@ -132,15 +161,19 @@ def build(store: Store, evaluation_keys: list[str] | None, staging: Path) -> dic
         ("RLIHF against the baselines", [f"Two-sided tests on the runs' phase values; Hedges' g and the bootstrap interval are for "
                                          f"RLIHF minus the baseline. With fewer than {MIN_RUNS} runs on a side the tests are only indicative.",
                                          ("table", test_header, test_rows)]),
+        ("Decoder accuracy", [("Per subject, for each decoder and epoch set the RLIHF runs took their feedback from "
+                               f"(also {DECODER_ACCURACY}); the columns are Fig. 5's, see its caption.") if accuracy else "No RLIHF run evaluated yet.",
+                              *([("table", accuracy_header, accuracy_rows)] if accuracy else [])]),
         ("Figures", [("figure", name, caption) for name, caption in FIGURES.items()]),
     ]
-    _write_markdown(staging / Report.MARKDOWN, sections, decoder_keys)
+    _write_markdown(staging / Report.MARKDOWN, sections)
     _write_html(staging / Report.HTML, sections, staging)
     return {"runs": len(trained), "references": len(runs) - len(trained), "conditions": present, "missing": missing, "phases": phases,
-            "steps": steps, "evaluations": sorted(r.evaluation.key for r in runs)}
+            "steps": steps, "evaluations": sorted(r.evaluation.key for r in runs), "left_out": sorted(r.evaluation.key for r in left_out),
+            "feedback_sources": [{"decoder": d, "epochs": e} for d, e in sources]}
 
 
-def _write_markdown(path: Path, sections, decoder_keys: list[str]) -> None:
+def _write_markdown(path: Path, sections) -> None:
     out = ["# rlihf report", ""]
     for title, items in sections:
         out += [f"## {title}", ""]
@@ -151,8 +184,6 @@ def _write_markdown(path: Path, sections, decoder_keys: list[str]) -> None:
                 out += [_markdown_table(item[1], item[2]), ""]
             else:
                 out += [f"![{item[2]}]({item[1]})", "", f"*{item[2]}*", ""]
-    if decoder_keys:
-        out += [f"Decoder: {', '.join(decoder_keys)}.", ""]
     path.write_text("\n".join(out))
 
 
@@ -179,7 +210,7 @@ def run(store: Store, evaluation_keys: list[str] | None = None, out: Path | None
     if not keys:
         raise BadInput(f"store '{store.root}' has no evaluations; run `rlihf evaluate` first.")
     inputs = {f"evaluation_{i:03d}": k for i, k in enumerate(keys)}
-    directory, reused = store.produce(Report.kind, Report.schema_version, {"phases": "thirds of the budget", "main_w_hf": MAIN_W_HF},
+    directory, reused = store.produce(Report.kind, Report.schema_version, {"phases": "thirds of the budget", "main_w_hf": MAIN_W_HF, "contents": CONTENTS},
                                       inputs, lambda staging, work: build(store, keys, staging))
     report = Report.load(directory, reused)
     if out is not None:

@@ -2,9 +2,10 @@
 
 Fig. 4: evaluation return per subject, RLIHF against the sparse and dense baselines, mean
 over seeds with the spread shaded. Fig. 5: decoder accuracy per subject, pretraining
-(held-out fold) against online (during RLIHF training), with the LDA baseline. Fig. 6:
-return curves for each feedback weight. Expert and random levels are drawn where they were
-evaluated. A figure without data says so on its face instead of being left out.
+(held-out fold) against online (during RLIHF training), per decoder and epoch set, with the
+LDA baseline. Fig. 6: return curves for each feedback weight. Expert and random levels are
+drawn where they were evaluated. A figure without data says so on its face instead of being
+left out.
 """
 
 from __future__ import annotations
@@ -85,34 +86,37 @@ def return_curves_per_subject(runs: list[Run], path: Path) -> Path:
     return path
 
 
-def decoder_accuracy(runs: list[Run], decoder_metrics: list[dict], path: Path) -> Path:
-    """Fig. 5: pretraining (held-out) vs online accuracy per subject, LDA baseline as markers."""
+def decoder_accuracy(rows: list[dict], path: Path) -> Path:
+    """Fig. 5: per subject, the held-out accuracy of its fold and the online accuracy during RLIHF
+    training, one pair of bars per feedback source (decoder and replayed epoch set), the LDA
+    baseline as markers. ``rows``: :func:`results.decoder_accuracy_rows`."""
     plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(max(5, 0.6 * 12 + 2), 3.4))
-    eegnet = {r["subject"]: float(r["accuracy"]) for r in decoder_metrics if r["model"] == "eegnet"}
-    lda = {r["subject"]: float(r["accuracy"]) for r in decoder_metrics if r["model"] == "lda"}
-    online: dict[str, list[float]] = {}
-    for r in runs:
-        feedback = r.policy.feedback if r.policy is not None else None
-        if feedback and feedback.get("online_accuracy") is not None:
-            online.setdefault(r.subject, []).append(float(feedback["online_accuracy"]))
-    subjects = sorted(set(eegnet) | set(online))
-    if not subjects:
-        _empty(ax, "no decoder and no RLIHF run yet")
+    sources = sorted({(r["decoder"], r["epochs"]) for r in rows})
+    subjects = sorted({r["subject"] for r in rows})
+    fig, ax = plt.subplots(figsize=(min(18, max(6, 0.5 * len(subjects) * max(1, len(sources)) + 4)), 3.4))
+    if not rows:
+        _empty(ax, "no RLIHF run evaluated yet")
     else:
         x = np.arange(len(subjects))
-        ax.bar(x - 0.2, [eegnet.get(s, np.nan) for s in subjects], 0.4, color="gold", label="pretraining (held-out)")
-        ax.bar(x + 0.2, [np.mean(online[s]) if s in online else np.nan for s in subjects], 0.4, color="darkorange", label="online (RLIHF)")
-        ax.plot(x, [lda.get(s, np.nan) for s in subjects], "k_", markersize=14, label="LDA baseline")
+        width = 0.8 / (2 * len(sources))
+        palette = plt.get_cmap("tab20")
+        for j, (decoder, epochs) in enumerate(sources):
+            at = {r["subject"]: r for r in rows if (r["decoder"], r["epochs"]) == (decoder, epochs)}
+            value = lambda name: [at[s][name] if s in at and at[s][name] is not None else np.nan for s in subjects]  # noqa: E731
+            suffix = f", decoder {decoder[:8]} / epochs {epochs[:8]}" if len(sources) > 1 else ""
+            left = x - 0.4 + width * (2 * j + 0.5)
+            ax.bar(left, value("held_out_accuracy"), width, color=palette(2 * j + 1), label=f"held-out fold{suffix}")
+            ax.bar(left + width, value("online_accuracy"), width, color=palette(2 * j), label=f"online, RLIHF training{suffix}")
+            ax.plot(left, value("lda_accuracy"), "k_", markersize=10, label="LDA baseline" if j == 0 else None)
         ax.axhline(0.5, color="gray", linewidth=0.8, linestyle=":")
         ax.set_xticks(x, subjects)
         ax.set_xlabel("subject")
         ax.set_ylabel("accuracy")
-        ax.set_ylim(0, 1)
-        ax.legend(fontsize=7, loc="lower right")
-    ax.set_title("ErrP decoding accuracy")
+        ax.set_ylim(0, 1.02)
+        ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    ax.set_title("ErrP decoding accuracy: held-out fold vs online replay")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=110, bbox_inches="tight")  # the legend stands right of the axes
     plt.close(fig)
     return path
 

@@ -2,7 +2,10 @@
 
 A *run* is one evaluated policy; its *condition* is what the thesis compares: RL sparse,
 RL dense, RLIHF at a feedback weight, or a reference (expert, random). Missing conditions
-are reported as missing, so the report can be built while a sweep is still running.
+are reported as missing, so the report can be built while a sweep is still running. What
+is pooled must be comparable: the runs of a condition may differ only in seed and subject
+(settings, input artefacts and evaluation settings alike), every policy was trained in one
+task, and the references are those evaluated in that task.
 """
 
 from __future__ import annotations
@@ -13,6 +16,7 @@ import numpy as np
 
 from rlihf_cli.artefacts import Evaluation, Policy
 from rlihf_cli.errors import BadInput
+from rlihf_cli.rl.evaluate import evaluation_task
 from rlihf_cli.rl.sac_settings import SAC_RECORDED_BEFORE
 from rlihf_cli.report.stats import PHASES, Comparison, compare, mean_std, run_phase_values
 from rlihf_cli.sim.rewards import RECORDED_BEFORE, without_shaping
@@ -58,6 +62,17 @@ class Run:
     @property
     def is_reference(self) -> bool:
         return self.policy is None
+
+    @property
+    def inputs(self) -> dict[str, str]:
+        """The artefacts the policy was made from (RLIHF: its epoch set and decoder)."""
+        return dict(self.policy.manifest["inputs"]) if self.policy is not None else {}
+
+    @property
+    def task(self) -> dict:
+        """The task the run was evaluated in, in :func:`evaluation_task`'s canonical form."""
+        recorded = self.evaluation.config["task"] if self.policy is None else self.policy.config["task"]
+        return evaluation_task(recorded).to_dict()
 
     def curve(self, metric: str = "return_unified") -> tuple[np.ndarray, np.ndarray]:
         """Evaluation steps and the metric's mean over each checkpoint's rollouts."""
@@ -109,27 +124,114 @@ def training_settings(config: dict) -> dict:
     return {k: v for k, v in _flat(recorded).items() if k not in REPLICATE_FIELDS}
 
 
+def _differing(a: dict, b: dict) -> list[str]:
+    return sorted(k for k in a.keys() | b.keys() if a.get(k) != b.get(k))
+
+
+def check_one_task(runs: list[Run]) -> None:
+    """Refuse policies trained in different tasks: their curves and the references beside them
+    would not measure the same thing."""
+    trained = [r for r in runs if not r.is_reference]
+    for r in trained[1:]:
+        differing = _differing(_flat(r.task), _flat(trained[0].task))
+        if differing:
+            raise BadInput(
+                f"the policies were trained in different tasks ({trained[0].policy.key[:8]} and {r.policy.key[:8]} differ in "
+                f"{', '.join(differing)}); choose the evaluations of one task with --evaluations."
+            )
+
+
+def match_references(runs: list[Run]) -> tuple[list[Run], list[Run]]:
+    """(runs to report, references left out): the expert and random evaluations in the policies'
+    task stay, those in other tasks are left out; refused when a reference was evaluated, but
+    never in that task."""
+    trained = [r for r in runs if not r.is_reference]
+    if not trained or any(r.task != trained[0].task for r in trained):
+        return runs, []  # no policies' task to match (check_comparable refuses policies of several)
+    task = trained[0].task
+    left_out = [r for r in runs if r.is_reference and r.task != task]
+    for name in sorted({r.reward for r in left_out}):
+        if not any(r.reward == name and r.task == task for r in runs if r.is_reference):
+            keys = ", ".join(r.evaluation.key[:8] for r in left_out if r.reward == name)
+            raise BadInput(
+                f"the {name} reference was evaluated only in other tasks than the policies' (evaluation {keys}); "
+                f"run `rlihf evaluate --policy {name} --task-of {trained[0].policy.key[:12]}` first."
+            )
+    return [r for r in runs if all(r is not x for x in left_out)], left_out
+
+
+def _inputs_text(name: str, a: dict, b: dict) -> str:
+    return f"input {name} ({(a.get(name) or 'none')[:8]} vs {(b.get(name) or 'none')[:8]})"
+
+
 def check_comparable(runs: list[Run]) -> None:
-    """Refuse to pool what is not one condition: a policy evaluated twice, or runs of one
-    condition trained with different settings (say, two dense-reward variants in one store)."""
+    """Refuse to pool what is not one condition: a policy evaluated twice, policies trained in
+    different tasks, or runs of one condition that differ in more than seed and subject -- in
+    training settings (say, two dense-reward variants), in the artefacts they were made from (an
+    RLIHF condition whose runs replayed different epoch sets or used different decoders) or in
+    how they were evaluated."""
+    _check_evaluated_once([r for r in runs if not r.is_reference])
+    first_of: dict[str, tuple[Run, dict]] = {}  # condition -> its first run and that run's settings
+    for r in runs:
+        if r.policy is None:
+            continue
+        flat = training_settings(r.policy.config) | {f"evaluation.{k}": v for k, v in r.evaluation.config.items()}
+        first, first_flat = first_of.setdefault(r.condition, (r, flat))
+        differing = _differing(flat, first_flat)
+        inputs = [_inputs_text(name, first.inputs, r.inputs) for name in _differing(r.inputs, first.inputs)]
+        if differing or inputs:
+            raise BadInput(
+                f"{r.condition} pools policies trained with different settings or inputs ({first.policy.key[:8]} and "
+                f"{r.policy.key[:8]} differ in {', '.join(inputs + differing)}); choose the evaluations of one with --evaluations."
+            )
+    check_one_task(runs)
+    _check_evaluated_once(runs)  # the references too, once they are known to stand beside one task's policies
+
+
+def _check_evaluated_once(runs: list[Run]) -> None:
     evaluations_of: dict[str, list[str]] = {}
     for r in runs:
         evaluations_of.setdefault(r.evaluation.summary["policy"], []).append(r.evaluation.key[:8])
     for policy, keys in evaluations_of.items():
         if len(keys) > 1:
             raise BadInput(f"policy {policy[:8]} has {len(keys)} evaluations ({', '.join(keys)}); choose one with --evaluations.")
-    first_of: dict[str, tuple[Run, dict]] = {}  # condition -> its first run and that run's settings
-    for r in runs:
-        if r.policy is None:
-            continue
-        flat = training_settings(r.policy.config)
-        first, first_flat = first_of.setdefault(r.condition, (r, flat))
-        differing = sorted(k for k in flat.keys() | first_flat.keys() if flat.get(k) != first_flat.get(k))
-        if differing:
-            raise BadInput(
-                f"{r.condition} pools policies trained with different settings ({first.policy.key[:8]} and "
-                f"{r.policy.key[:8]} differ in {', '.join(differing)}); choose the evaluations of one with --evaluations."
-            )
+
+
+DECODER_ACCURACY_COLUMNS = ("decoder", "epochs", "subject", "held_out_accuracy", "lda_accuracy", "online_accuracy",
+                            "online_balanced_accuracy", "online_runs")
+
+
+def feedback_sources(runs: list[Run]) -> list[tuple[str, str]]:
+    """Every (decoder key, epoch set key) an RLIHF run of the report took its feedback from."""
+    return sorted({(r.inputs["decoder"], r.inputs["epochs"]) for r in runs if r.reward == "rlihf" and "decoder" in r.inputs})
+
+
+def decoder_accuracy_rows(runs: list[Run], metrics_of: dict[str, list[dict]]) -> list[dict]:
+    """Fig. 5's numbers, per feedback source (decoder and replayed epoch set) and subject: the
+    held-out accuracy of the subject's fold and of the LDA baseline (from the decoder's metrics),
+    and the online accuracy of the RLIHF runs that used that source for that subject (mean over
+    runs of each run's agreement between the fold's judgement and the observer's labels)."""
+    rows = []
+    for decoder, epochs in feedback_sources(runs):
+        metrics = metrics_of[decoder]
+        held_out = {m["subject"]: float(m["accuracy"]) for m in metrics if m["model"] == "eegnet"}
+        lda = {m["subject"]: float(m["accuracy"]) for m in metrics if m["model"] == "lda"}
+        online: dict[str, list[dict]] = {}
+        for r in runs:
+            if r.reward == "rlihf" and r.inputs.get("decoder") == decoder and r.inputs.get("epochs") == epochs:
+                feedback = r.policy.feedback or {}
+                if feedback.get("online_accuracy") is not None:
+                    online.setdefault(r.subject, []).append(feedback)
+
+        def mean(subject: str, name: str) -> float | None:
+            values = [f[name] for f in online.get(subject, []) if f.get(name) is not None]
+            return float(np.mean(values)) if values else None
+
+        for subject in sorted(set(held_out) | set(online)):
+            rows.append({"decoder": decoder, "epochs": epochs, "subject": subject, "held_out_accuracy": held_out.get(subject),
+                         "lda_accuracy": lda.get(subject), "online_accuracy": mean(subject, "online_accuracy"),
+                         "online_balanced_accuracy": mean(subject, "online_balanced_accuracy"), "online_runs": len(online.get(subject, []))})
+    return rows
 
 
 @dataclass(frozen=True)
