@@ -332,6 +332,8 @@ def _feedback_path(config: TrainConfig, epochs: EpochSet, decoder: Decoder, mode
     subject = match_subject(config.subject, epochs.subjects, f"--subject: epoch set {epochs.key[:12]}")
     match_subject(subject, decoder.folds, f"--subject: decoder {decoder.key[:12]} (its folds)")
     decoder.check_compatible(epochs)
+    from rlihf_cli.eeg.leakage import check_no_leakage
+    check_no_leakage(decoder, epochs, subject)  # the fold must not have been trained on this subject's recordings
     data = epochs.subject(subject)
     fold = decoder.fold(subject)
     sfreq = float(epochs.attrs["sfreq"])
