@@ -240,7 +240,7 @@ def test_gc_keep_latest(tmp_path):
 
 
 def test_replace_atomically_keeps_the_old_file_when_the_write_fails(tmp_path):
-    from rlihf_cli.store import replace_atomically
+    from rlihf_cli.durable import replace_atomically
 
     target = tmp_path / "result.json"
     target.write_text("old")
@@ -417,7 +417,7 @@ def test_produce_syncs_payload_manifest_and_directories(tmp_path, monkeypatch):
 
 
 def test_replace_atomically_syncs_the_file_and_its_directory(tmp_path, monkeypatch):
-    from rlihf_cli.store import replace_atomically
+    from rlihf_cli.durable import replace_atomically
 
     synced = _record_fsyncs(monkeypatch)
     target = tmp_path / "result.json"

@@ -33,7 +33,8 @@ _ROBOT = ("torch", "stable-baselines3", "gymnasium", "mujoco", "robosuite", "num
 MODULES: dict[str, tuple[str, ...]] = {
     "epochs": ("eeg.preprocess", "eeg.readers", "eeg.spec", "eeg.synth", "eeg.brainvision", "eeg.montage"),
     "decoder": ("eeg.decoder", "eeg.eegnet", "eeg.lda", "eeg.metrics"),
-    "policy": ("rl.train", "rl.demos", "rl.expert_starts", "rl.feedback", "rl.reward", "rl.sac_settings", "eeg.streaming", *_SIM),
+    "policy": ("rl.train", "rl.callbacks", "rl.checkpoint", "rl.demos", "rl.episode_log", "rl.expert_starts", "rl.feedback",
+               "rl.reward", "rl.sac_settings", "eeg.streaming", "eeg.leakage", "tables", *_SIM),
     "evaluation": ("rl.evaluate", "sim.rollout", *_SIM),
     "report": ("report.build", "report.figures", "report.results", "report.stats", "rl.sac_settings", *_SCENE),
 }
@@ -42,13 +43,13 @@ MODULES: dict[str, tuple[str, ...]] = {
 LIBRARIES: dict[str, tuple[str, ...]] = {
     "epochs": ("mne", "numpy", "scipy"),
     "decoder": ("torch", "numpy", "scikit-learn"),
-    "policy": _ROBOT,
+    "policy": (*_ROBOT, "pandas"),
     "evaluation": _ROBOT,
     "report": ("numpy", "scipy", "matplotlib", "mujoco", "robosuite"),
 }
 
 # Modules that compute nothing of a result: output, errors, the store and its containers.
-NOT_COMPUTATION = frozenset({"cli", "__main__", "progress", "errors", "faults", "store", "artefacts", "provenance"})
+NOT_COMPUTATION = frozenset({"cli", "__main__", "progress", "errors", "faults", "durable", "store", "artefacts", "provenance"})
 
 
 @dataclass(frozen=True)

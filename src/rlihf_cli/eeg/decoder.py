@@ -31,7 +31,8 @@ from rlihf_cli.eeg.lda import fit_lda, lda_channels, window_means
 from rlihf_cli.eeg.metrics import classification_metrics
 from rlihf_cli.errors import BadInput
 from rlihf_cli.progress import Progress, Silent
-from rlihf_cli.store import Store, replace_atomically
+from rlihf_cli.durable import replace_atomically
+from rlihf_cli.store import Store
 
 
 @dataclass(frozen=True)

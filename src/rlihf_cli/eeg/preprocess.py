@@ -23,7 +23,8 @@ from rlihf_cli.eeg.readers import Recording, combined_hash, find_recordings, has
 from rlihf_cli.eeg.spec import SYNTHETIC_SPEC, DatasetSpec
 from rlihf_cli.errors import BadInput
 from rlihf_cli.progress import Progress, Silent
-from rlihf_cli.store import Store, replace_atomically
+from rlihf_cli.durable import replace_atomically
+from rlihf_cli.store import Store
 
 
 @dataclass(frozen=True)

@@ -24,7 +24,7 @@ import numpy as np
 
 from rlihf_cli.eeg.brainvision import Marker, stimulus_code, write_brainvision
 from rlihf_cli.eeg.montage import ACTICHAMP_32, positions, standard_positions
-from rlihf_cli.store import replace_atomically
+from rlihf_cli.durable import replace_atomically
 
 GENERATOR_VERSION = 1
 TRIAL_START_CODE = 1

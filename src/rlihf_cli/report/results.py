@@ -16,9 +16,9 @@ import numpy as np
 
 from rlihf_cli.artefacts import Evaluation, Policy
 from rlihf_cli.errors import BadInput
-from rlihf_cli.rl.evaluate import evaluation_task
 from rlihf_cli.rl.sac_settings import SAC_RECORDED_BEFORE
 from rlihf_cli.report.stats import PHASES, Comparison, compare, mean_std, run_phase_values
+from rlihf_cli.sim.env import evaluation_task
 from rlihf_cli.sim.rewards import RECORDED_BEFORE, without_shaping
 from rlihf_cli.sim.scene import SCENE_RECORDED_BEFORE
 from rlihf_cli.store import Store

@@ -11,7 +11,7 @@ them.
 from __future__ import annotations
 
 import csv
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
@@ -19,9 +19,8 @@ import numpy as np
 from rlihf_cli.artefacts import Evaluation, Policy
 from rlihf_cli.errors import BadInput
 from rlihf_cli.progress import Progress, Silent
-from rlihf_cli.sim.env import TaskConfig, make_env
+from rlihf_cli.sim.env import TaskConfig, evaluation_task, make_env
 from rlihf_cli.sim.observer import ObserverConfig
-from rlihf_cli.sim.rewards import DENSE_ONLY_FIELDS, RewardConfig
 from rlihf_cli.sim.rollout import POLICIES, Episode, rollout
 from rlihf_cli.store import Store, canonical_json
 
@@ -43,19 +42,6 @@ class EvaluationConfig:
     def check(self) -> None:
         if self.rollouts < 1:
             raise BadInput(f"--rollouts must be at least 1, not {self.rollouts}.")
-
-
-def evaluation_task(recorded: dict) -> TaskConfig:
-    """The task an artefact's recorded task dict is evaluated in, in one canonical form.
-
-    Fields that older records leave out are filled in as those runs used them, and the dense
-    reward's shaping is set to its defaults: evaluation scores the unified reward, which does
-    not read it. So a sparse, a dense and an RLIHF policy of one scene share one evaluation
-    task, and a reference evaluated in it has one key whichever of them it was taken from.
-    """
-    task = TaskConfig.from_dict(recorded)
-    defaults = RewardConfig()
-    return replace(task, rewards=replace(task.rewards, **{name: getattr(defaults, name) for name in DENSE_ONLY_FIELDS}))
 
 
 def reference_task(policies: list[Policy]) -> TaskConfig:

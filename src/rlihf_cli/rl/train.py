@@ -27,7 +27,7 @@ from rlihf_cli.progress import Progress, Silent
 from rlihf_cli.rl.callbacks import Checkpoints, EpisodeLog, ShowProgress, TallyFeedback
 from rlihf_cli.rl.checkpoint import ResumeCheckpoints, replay_buffer_sha256, restore_rngs, weights_sha256
 from rlihf_cli.rl.demos import add_expert_demos
-from rlihf_cli.rl.episode_log import EPISODE_COLUMNS, EPISODE_LOG, episode_row  # noqa: F401 (the log's schema, re-exported)
+from rlihf_cli.rl.episode_log import EPISODE_LOG
 from rlihf_cli.rl.expert_starts import ExpertStarts
 from rlihf_cli.rl.feedback import FEEDBACK_MODES, SCHEDULES, EpochSampler, LookupFeedback, StreamingFeedback, WeightSchedule
 from rlihf_cli.rl.reward import TRAINING_REWARDS, TrainingReward
@@ -71,6 +71,16 @@ class TrainConfig:
         for name, value in (("--w-hf", self.w_hf), ("--w-hf-end", self.w_hf_end)):
             if value is not None and not 0.0 <= value <= 10.0:
                 raise BadInput(f"{name} must lie in [0, 10], not {value}.")
+        if self.reward == "rlihf":
+            # w_hf * (1 - p_error) is paid on every step and success ends the episode: above this bound
+            # the discounted feedback of never finishing, w_hf / (1 - gamma), beats the success bonus.
+            bound = (1.0 - self.sac.gamma) * self.task.rewards.success_bonus
+            heaviest = max(self.w_hf, self.w_hf_end if self.w_hf_end is not None else self.w_hf)
+            if heaviest > bound:
+                raise BadInput(
+                    f"--w-hf {heaviest:g} is above (1 - gamma) x success bonus = {bound:g}: a policy would earn more feedback "
+                    "by never placing the can than by placing it; lower the weight or --gamma."
+                )
         if self.w_hf_schedule not in SCHEDULES:
             raise BadInput(f"--w-hf-schedule must be one of {', '.join(SCHEDULES)}, not {self.w_hf_schedule!r}.")
         if self.w_hf_schedule == "linear" and self.w_hf_end is None:
@@ -361,7 +371,7 @@ def run(
             training.env.close()
 
     directory, reused = store.produce(
-        Policy.kind, Policy.schema_version, config.as_key_config(), inputs, build,
+        Policy.kind, Policy.schema_version, config.as_key_config(), inputs, build, full_config=asdict(config),
         on_wait=lambda: progress.note("another process is training this policy; waiting for it"),
     )
     return Policy.load(directory, reused)

@@ -10,13 +10,13 @@ all read that state, and ``info`` carries it.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 
 import gymnasium as gym
 import numpy as np
 
 from rlihf_cli.sim.path import IdealPath, PathConfig, clearances, ideal_path
-from rlihf_cli.sim.rewards import RECORDED_BEFORE, REWARD_MODES, RewardConfig, task_rewards
+from rlihf_cli.sim.rewards import DENSE_ONLY_FIELDS, RECORDED_BEFORE, REWARD_MODES, RewardConfig, task_rewards
 from rlihf_cli.sim.scene import SCENE_RECORDED_BEFORE, TABLE_TOP, ObstaclePlacement, SceneConfig, geoms_bounds, make_task, obstacle_boxes
 
 ENV_ID = "rlihf/ClutteredPickPlace-v0"
@@ -212,6 +212,19 @@ class ClutteredPickPlaceEnv(gym.Env):
 
     def close(self):
         self.task.close()
+
+
+def evaluation_task(recorded: dict) -> TaskConfig:
+    """The task an artefact's recorded task dict is evaluated in, in one canonical form.
+
+    Fields that older records leave out are filled in as those runs used them, and the dense
+    reward's shaping is set to its defaults: evaluation scores the unified reward, which does
+    not read it. So a sparse, a dense and an RLIHF policy of one scene share one evaluation
+    task, and a reference evaluated in it has one key whichever of them it was taken from.
+    """
+    task = TaskConfig.from_dict(recorded)
+    defaults = RewardConfig()
+    return replace(task, rewards=replace(task.rewards, **{name: getattr(defaults, name) for name in DENSE_ONLY_FIELDS}))
 
 
 def make_env(config: TaskConfig | None = None, reward: str = "dense") -> gym.Env:
