@@ -27,7 +27,9 @@ sys.path.insert(0, str(ROOT / "src"))
 import result_files  # noqa: E402  (benchmarks/result_files.py, beside this script)
 
 from rlihf_cli.artefacts import EpochSet  # noqa: E402
-from rlihf_cli.eeg.decoder import DecoderConfig, FoldDecoder, class_weights, keep_freed_memory, load_cohort  # noqa: E402
+from rlihf_cli.eeg.decoder import class_weights, keep_freed_memory, load_cohort  # noqa: E402
+from rlihf_cli.eeg.decoder_config import DecoderConfig  # noqa: E402
+from rlihf_cli.eeg.fold_decoder import FoldDecoder  # noqa: E402
 from rlihf_cli.eeg.eegnet import EEGNet  # noqa: E402
 from rlihf_cli.store import Store  # noqa: E402
 

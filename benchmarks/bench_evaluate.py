@@ -27,7 +27,9 @@ import result_files  # noqa: E402  (benchmarks/result_files.py, beside this scri
 from rlihf_cli.artefacts import Evaluation  # noqa: E402
 from rlihf_cli.progress import Silent  # noqa: E402
 from rlihf_cli.rl.evaluate import EvaluationConfig, _evaluate  # noqa: E402
-from rlihf_cli.rl.train import SACSettings, TrainConfig, run  # noqa: E402
+from rlihf_cli.rl.sac_settings import SACSettings  # noqa: E402
+from rlihf_cli.rl.train import run  # noqa: E402
+from rlihf_cli.rl.train_config import TrainConfig  # noqa: E402
 from rlihf_cli.sim.env import TaskConfig  # noqa: E402
 from rlihf_cli.sim.observer import ObserverConfig  # noqa: E402
 from rlihf_cli.sim.scene import SceneConfig  # noqa: E402

@@ -32,7 +32,8 @@ import result_files  # noqa: E402  (benchmarks/result_files.py, beside this scri
 from rlihf_cli.artefacts import EpochSet, SubjectEpochs  # noqa: E402
 from rlihf_cli.eeg import decoder as decoder_stage  # noqa: E402
 from rlihf_cli.eeg.montage import ACTICHAMP_32  # noqa: E402
-from rlihf_cli.rl.train import TrainConfig, run  # noqa: E402
+from rlihf_cli.rl.train import run  # noqa: E402
+from rlihf_cli.rl.train_config import TrainConfig  # noqa: E402
 from rlihf_cli.sim.env import make_env  # noqa: E402
 from rlihf_cli.store import Store  # noqa: E402
 

@@ -10,7 +10,8 @@ from sklearn.metrics import balanced_accuracy_score, confusion_matrix, roc_auc_s
 from conftest import FRONTAL_8, store_epochset, strong_errp_cohort
 from rlihf_cli.artefacts import Decoder
 from rlihf_cli.eeg import decoder as stage
-from rlihf_cli.eeg.decoder import DecoderConfig, fold_indices, load_cohort
+from rlihf_cli.eeg.decoder import fold_indices, load_cohort
+from rlihf_cli.eeg.decoder_config import DecoderConfig
 from rlihf_cli.eeg.eegnet import EEGNet, EEGNetShape
 from rlihf_cli.eeg.lda import window_means
 from rlihf_cli.eeg.metrics import classification_metrics

@@ -7,7 +7,9 @@ import pytest
 
 from rlihf_cli.artefacts import Evaluation
 from rlihf_cli.rl.evaluate import EvaluationConfig, evaluate_policy, evaluate_reference
-from rlihf_cli.rl.train import SACSettings, TrainConfig, run
+from rlihf_cli.rl.sac_settings import SACSettings
+from rlihf_cli.rl.train import run
+from rlihf_cli.rl.train_config import TrainConfig
 from rlihf_cli.progress import Silent
 from rlihf_cli.sim import metrics
 from rlihf_cli.sim.env import TaskConfig

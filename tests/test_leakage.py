@@ -23,7 +23,8 @@ def test_each_fold_was_trained_without_any_of_its_subjects_recordings(tiny_cohor
     """The real pipeline: preprocess the synthetic cohort, pretrain the decoder, and compare the
     sha256 of each subject's source files with those of every epoch its fold trained or validated on."""
     from rlihf_cli.eeg.metrics import classification_metrics
-    from rlihf_cli.eeg.preprocess import PreprocessConfig, run as preprocess
+    from rlihf_cli.eeg.preprocess import run as preprocess
+    from rlihf_cli.eeg.preprocess_config import PreprocessConfig
 
     store = Store(tmp_path / "store")
     epochs = preprocess(PreprocessConfig(), tiny_cohort_master, store)

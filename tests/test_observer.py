@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from rlihf_cli.sim.env import TaskConfig, TaskState, make_env
+from rlihf_cli.sim.env import TaskConfig, make_env
+from rlihf_cli.sim.state import TaskState
 from rlihf_cli.sim.expert import ScriptedExpert
 from rlihf_cli.sim.observer import REASONS, Observer, ObserverConfig
 from rlihf_cli.sim.path import IdealPath

@@ -12,7 +12,8 @@ import pytest
 
 from rlihf_cli.artefacts import EpochSet
 from rlihf_cli.eeg import preprocess
-from rlihf_cli.eeg.preprocess import PreprocessConfig, run
+from rlihf_cli.eeg.preprocess import run
+from rlihf_cli.eeg.preprocess_config import PreprocessConfig
 from rlihf_cli.eeg.spec import load_spec
 from rlihf_cli.store import Store, sha256_file
 

@@ -13,7 +13,9 @@ from conftest import FRONTAL_8, store_epochset, strong_errp_cohort
 from rlihf_cli.artefacts import Evaluation, Policy, Report
 from rlihf_cli.report.stats import phases_for, run_phase_values
 from rlihf_cli.rl.evaluate import EvaluationConfig, evaluate_policy, evaluate_reference
-from rlihf_cli.rl.train import SACSettings, TrainConfig, run as train
+from rlihf_cli.rl.sac_settings import SACSettings
+from rlihf_cli.rl.train import run as train
+from rlihf_cli.rl.train_config import TrainConfig
 from rlihf_cli.sim.env import TaskConfig
 from rlihf_cli.sim.scene import SceneConfig
 from rlihf_cli.store import Store

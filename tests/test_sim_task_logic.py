@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from rlihf_cli.sim.env import TaskState
+from rlihf_cli.sim.state import TaskState
 from rlihf_cli.sim.geometry import Box, distance_to_box, shortest_path_around
 from rlihf_cli.sim.metrics import path_length
 from rlihf_cli.sim.observer import ObserverConfig, judge

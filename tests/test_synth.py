@@ -9,7 +9,8 @@ import mne
 import numpy as np
 
 from rlihf_cli.eeg.montage import ACTICHAMP_32, positions
-from rlihf_cli.eeg.preprocess import PreprocessConfig, run
+from rlihf_cli.eeg.preprocess import run
+from rlihf_cli.eeg.preprocess_config import PreprocessConfig
 from rlihf_cli.eeg.synth import SynthConfig, synthesise_cohort
 from rlihf_cli.store import Store
 

@@ -10,7 +10,9 @@ from rlihf_cli.eeg.streaming import RingBuffer
 from rlihf_cli.rl.feedback import EpochSampler, LookupFeedback, StreamingFeedback, WeightSchedule
 from rlihf_cli.rl.reward import TrainingReward
 from rlihf_cli.rl.episode_log import EPISODE_COLUMNS, EPISODE_LOG, episode_row
-from rlihf_cli.rl.train import SACSettings, TrainConfig, run
+from rlihf_cli.rl.sac_settings import SACSettings
+from rlihf_cli.rl.train import run
+from rlihf_cli.rl.train_config import TrainConfig
 from rlihf_cli.sim.env import TaskConfig, make_env
 from rlihf_cli.sim.scene import SceneConfig
 from rlihf_cli.store import Store
@@ -175,6 +177,10 @@ def test_each_reward_trains_into_a_policy_that_loads_and_acts(eeg_store, reward,
     assert [e["end_step"] for e in episodes] == [60, 120, 180] and all(e["steps"] == 60 for e in episodes)
     assert all(0 <= e["grasp_steps"] <= e["steps"] and e["max_can_lift"] >= 0 for e in episodes)
     assert policy.summary["steps"] == 200 and policy.config["reward"] == reward
+    full = policy.manifest["full_config"]  # the whole config, also what the key leaves out
+    assert full["task"]["rewards"]["reach_scales"] == [2.0, 10.0] and full["w_hf"] == 0.1 and full["sac"]["batch_size"] == 32
+    if reward != "dense":
+        assert "reach_scales" not in policy.config["task"]["rewards"]
     if reward == "rlihf":
         feedback = policy.feedback
         assert feedback["steps"] == 200 and 0 <= feedback["online_accuracy"] <= 1
@@ -298,11 +304,10 @@ def test_expert_demos_fill_the_replay_buffer_with_the_experts_own_transitions(tm
     assert model.replay_buffer.dones[:200, 0].sum() == 2
 
 
-def test_the_experts_help_names_the_run_only_when_used():
-    plain = TrainConfig(reward="sparse").as_key_config()
-    assert "demos" not in plain["sac"] and "expert_starts" not in plain["sac"]  # keys of older runs stay as they were
+def test_the_experts_help_names_the_run():
+    plain = TrainConfig(reward="sparse").as_key_config()["sac"]
     helped = TrainConfig(reward="sparse", sac=SACSettings(demos=5, expert_starts=0.5)).as_key_config()["sac"]
-    assert helped["demos"] == 5 and helped["expert_starts"] == 0.5
+    assert (plain["demos"], plain["expert_starts"]) == (0, 0.0) and (helped["demos"], helped["expert_starts"]) == (5, 0.5)
 
 
 def test_expert_starts_are_logged_per_episode_and_fill_the_horizon(tmp_path):

@@ -233,7 +233,7 @@ class Decoder(Artefact):
         """The decoder for ``subject``: the fold in which that subject was held out."""
         import torch
 
-        from rlihf_cli.eeg.decoder import FoldDecoder
+        from rlihf_cli.eeg.fold_decoder import FoldDecoder
         from rlihf_cli.eeg.eegnet import EEGNet, EEGNetShape
 
         subject = match_subject(subject, self.folds, f"decoder {self.key[:12]}")

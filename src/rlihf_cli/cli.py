@@ -18,8 +18,15 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from rlihf_cli.eeg.decoder_config import DecoderConfig
+from rlihf_cli.eeg.preprocess_config import PreprocessConfig
+from rlihf_cli.eeg.synth import SynthConfig
 from rlihf_cli.errors import BadInput
 from rlihf_cli.progress import LineProgress, RichProgress, Silent
+from rlihf_cli.rl.evaluate_config import EvaluationConfig
+from rlihf_cli.rl.sac_settings import SACSettings
+from rlihf_cli.rl.train_config import TrainConfig
+from rlihf_cli.sim.scene import SceneConfig
 from rlihf_cli.store import DEFAULT_ROOT, Store
 
 app = typer.Typer(
@@ -60,15 +67,15 @@ def _summary_text(summary: dict) -> str:
 @app.command("synth-eeg")
 def synth_eeg(
     out_dir: Annotated[Path, typer.Argument(help="Directory to write sub-XX.vhdr/.vmrk/.eeg and ground_truth.json into.")],
-    subjects: Annotated[int, typer.Option(help="Number of subjects (one recording each).")] = 12,
-    minutes: Annotated[float, typer.Option(help="Recording length per subject, in minutes.")] = 20.0,
-    seed: Annotated[int, typer.Option(help="Cohort seed; the same seed writes identical bytes.")] = 0,
-    sfreq: Annotated[float, typer.Option(help="Amplifier sampling rate, in Hz.")] = 1000.0,
+    subjects: Annotated[int, typer.Option(help="Number of subjects (one recording each).")] = SynthConfig.subjects,
+    minutes: Annotated[float, typer.Option(help="Recording length per subject, in minutes.")] = SynthConfig.minutes,
+    seed: Annotated[int, typer.Option(help="Cohort seed; the same seed writes identical bytes.")] = SynthConfig.seed,
+    sfreq: Annotated[float, typer.Option(help="Amplifier sampling rate, in Hz.")] = SynthConfig.sfreq,
     overwrite: Annotated[bool, typer.Option(help="Replace a cohort of other settings already in OUT_DIR.")] = False,
     quiet: QuietOption = False,
 ) -> None:
     """Write the built-in synthetic ErrP cohort as BrainVision files (32 channels, actiChamp layout)."""
-    from rlihf_cli.eeg.synth import GROUND_TRUTH_FILE, SynthConfig, finished_subjects, synthesise_cohort
+    from rlihf_cli.eeg.synth import GROUND_TRUTH_FILE, finished_subjects, synthesise_cohort
 
     if subjects < 1:
         raise BadInput(f"--subjects {subjects} must be at least 1.")
@@ -111,13 +118,13 @@ def synth_eeg(
 def preprocess(
     raw_dir: Annotated[Path, typer.Argument(help="Directory of raw EEG recordings (searched recursively).")],
     spec: Annotated[Optional[Path], typer.Option(help="TOML dataset spec (reader, marker codes, channels); default: the built-in synthetic cohort's.")] = None,
-    l_freq: Annotated[float, typer.Option(help="Band-pass low edge, in Hz.")] = 1.0,
-    h_freq: Annotated[float, typer.Option(help="Band-pass high edge, in Hz.")] = 20.0,
-    reference: Annotated[str, typer.Option(help="'average', or the reference channel name(s), comma-separated.")] = "average",
-    sfreq: Annotated[float, typer.Option(help="Sampling rate after polyphase resampling, in Hz.")] = 256.0,
-    tmin: Annotated[float, typer.Option(help="Epoch start after feedback onset, in s.")] = 0.0,
-    tmax: Annotated[float, typer.Option(help="Epoch end after feedback onset (exclusive), in s.")] = 2.0,
-    reject_uv: Annotated[Optional[float], typer.Option(help="Drop epochs whose peak-to-peak amplitude exceeds this, in µV; default: keep all.")] = None,
+    l_freq: Annotated[float, typer.Option(help="Band-pass low edge, in Hz.")] = PreprocessConfig.l_freq,
+    h_freq: Annotated[float, typer.Option(help="Band-pass high edge, in Hz.")] = PreprocessConfig.h_freq,
+    reference: Annotated[str, typer.Option(help="'average', or the reference channel name(s), comma-separated.")] = PreprocessConfig.reference,
+    sfreq: Annotated[float, typer.Option(help="Sampling rate after polyphase resampling, in Hz.")] = PreprocessConfig.sfreq,
+    tmin: Annotated[float, typer.Option(help="Epoch start after feedback onset, in s.")] = PreprocessConfig.tmin,
+    tmax: Annotated[float, typer.Option(help="Epoch end after feedback onset (exclusive), in s.")] = PreprocessConfig.tmax,
+    reject_uv: Annotated[Optional[float], typer.Option(help="Drop epochs whose peak-to-peak amplitude exceeds this, in µV; default: keep all.")] = PreprocessConfig.reject_uv,
     store: StoreOption = DEFAULT_ROOT,
     quiet: QuietOption = False,
 ) -> None:
@@ -125,7 +132,7 @@ def preprocess(
     from rlihf_cli.eeg import preprocess as stage
     from rlihf_cli.eeg.spec import SYNTHETIC_SPEC, load_spec
 
-    config = stage.PreprocessConfig(
+    config = PreprocessConfig(
         l_freq=l_freq, h_freq=h_freq, reference=reference, sfreq=sfreq, tmin=tmin, tmax=tmax, reject_uv=reject_uv,
         spec=load_spec(spec) if spec else SYNTHETIC_SPEC,
     )
@@ -146,19 +153,19 @@ def preprocess(
 def pretrain_decoder(
     epochs: Annotated[Optional[str], typer.Option("--epochs", help="EpochSet key or prefix; default: the newest epoch set.")] = None,
     subjects: Annotated[Optional[str], typer.Option(help="Held-out subjects to run folds for, comma-separated (e.g. 1,2,3); default: all.")] = None,
-    f1: Annotated[int, typer.Option("--f1", help="EEGNet temporal filters (F1).")] = 8,
-    d: Annotated[int, typer.Option("--d", help="EEGNet spatial filters per temporal filter (D).")] = 2,
-    f2: Annotated[int, typer.Option("--f2", help="EEGNet separable-convolution filters (F2).")] = 16,
-    kernel_length: Annotated[Optional[int], typer.Option(help="Temporal kernel, in samples; default: half the sampling rate.")] = None,
-    dropout: Annotated[float, typer.Option(help="Dropout rate.")] = 0.25,
-    max_epochs: Annotated[int, typer.Option(help="Training epochs per fold, at most.")] = 30,
-    patience: Annotated[int, typer.Option(help="Early stopping: epochs without a lower validation loss.")] = 5,
-    batch_size: Annotated[int, typer.Option(help="Mini-batch size, in epochs of EEG.")] = 64,
-    lr: Annotated[float, typer.Option(help="Adam learning rate.")] = 1e-3,
-    val_fraction: Annotated[float, typer.Option(help="Share of the training subjects' epochs used for early stopping.")] = 0.15,
-    seed: Annotated[int, typer.Option(help="Seed of weights, batches and the validation split.")] = 0,
-    threads: Annotated[int, typer.Option(help="torch threads in all, split between parallel folds (this machine has 2 cores).")] = 2,
-    folds_parallel: Annotated[int, typer.Option(help="Folds trained at once, in separate processes (2 x 1 thread is 1.6x faster than 1 x 2 here).")] = 2,
+    f1: Annotated[int, typer.Option("--f1", help="EEGNet temporal filters (F1).")] = DecoderConfig.F1,
+    d: Annotated[int, typer.Option("--d", help="EEGNet spatial filters per temporal filter (D).")] = DecoderConfig.D,
+    f2: Annotated[int, typer.Option("--f2", help="EEGNet separable-convolution filters (F2).")] = DecoderConfig.F2,
+    kernel_length: Annotated[Optional[int], typer.Option(help="Temporal kernel, in samples; default: half the sampling rate.")] = DecoderConfig.kernel_length,
+    dropout: Annotated[float, typer.Option(help="Dropout rate.")] = DecoderConfig.dropout,
+    max_epochs: Annotated[int, typer.Option(help="Training epochs per fold, at most.")] = DecoderConfig.max_epochs,
+    patience: Annotated[int, typer.Option(help="Early stopping: epochs without a lower validation loss.")] = DecoderConfig.patience,
+    batch_size: Annotated[int, typer.Option(help="Mini-batch size, in epochs of EEG.")] = DecoderConfig.batch_size,
+    lr: Annotated[float, typer.Option(help="Adam learning rate.")] = DecoderConfig.lr,
+    val_fraction: Annotated[float, typer.Option(help="Share of the training subjects' epochs used for early stopping.")] = DecoderConfig.val_fraction,
+    seed: Annotated[int, typer.Option(help="Seed of weights, batches and the validation split.")] = DecoderConfig.seed,
+    threads: Annotated[int, typer.Option(help="torch threads in all, split between parallel folds.")] = 2,
+    folds_parallel: Annotated[int, typer.Option(help="Folds trained at once, in separate processes, each with threads / folds-parallel torch threads.")] = 2,
     store: StoreOption = DEFAULT_ROOT,
     quiet: QuietOption = False,
 ) -> None:
@@ -170,7 +177,7 @@ def pretrain_decoder(
     epoch_set = EpochSet.resolve(s, epochs)
     if not epochs and not quiet:
         err.print(f"using epoch set {epoch_set.key[:12]} (the newest; pass --epochs KEY for another)")
-    config = stage.DecoderConfig(
+    config = DecoderConfig(
         F1=f1, D=d, F2=f2, kernel_length=kernel_length, dropout=dropout, max_epochs=max_epochs, patience=patience,
         batch_size=batch_size, lr=lr, val_fraction=val_fraction, seed=seed,
         subjects=tuple(x.strip() for x in subjects.split(",") if x.strip()) if subjects else None,
@@ -198,14 +205,14 @@ def rollout(
     policy: Annotated[str, typer.Option(help="Reference policy: expert (the scripted path follower) or random (uniform actions).")] = "expert",
     episodes: Annotated[int, typer.Option(help="Episodes to run, seeded seed, seed+1, ...")] = 3,
     seed: Annotated[int, typer.Option(help="Seed of the first episode (the can's start offset, random actions).")] = 0,
-    action: Annotated[str, typer.Option(help="Arm control: position (OSC_POSITION, 4-dim action) or pose (OSC_POSE, 7-dim).")] = "position",
-    horizon: Annotated[int, typer.Option(help="Control steps per episode at 20 Hz.")] = 1000,
+    action: Annotated[str, typer.Option(help="Arm control: position (OSC_POSITION, 4-dim action) or pose (OSC_POSE, 7-dim).")] = SceneConfig.action,
+    horizon: Annotated[int, typer.Option(help="Control steps per episode at 20 Hz.")] = SceneConfig.horizon,
     as_json: Annotated[bool, typer.Option("--json", help="Also print one JSON object per episode to stdout.")] = False,
     quiet: QuietOption = False,
 ) -> None:
     """Roll out the scripted expert or random actions in the pick-and-place scene and print the thesis's metrics."""
     from rlihf_cli.sim.rollout import POLICIES, roll_out_policy
-    from rlihf_cli.sim.scene import ACTION_MODES, SceneConfig
+    from rlihf_cli.sim.scene import ACTION_MODES
     from rlihf_cli.sim.env import TaskConfig
 
     if policy not in POLICIES:
@@ -243,31 +250,31 @@ def rollout(
 def train(
     reward: Annotated[str, typer.Option(help="Training reward: sparse, dense or rlihf (sparse + w_hf * (1 - p_error) from the EEG decoder).")] = "rlihf",
     subject: Annotated[Optional[str], typer.Option(help="Whose EEG gives the feedback (rlihf only), e.g. 5.")] = None,
-    seed: Annotated[int, typer.Option(help="Seed of SAC, the environment and the epoch draws.")] = 0,
-    steps: Annotated[int, typer.Option(help="Training steps (control steps at 20 Hz).")] = 150_000,
-    eval_every: Annotated[int, typer.Option(help="Checkpoint interval in steps; `rlihf evaluate` rolls every checkpoint out.")] = 10_000,
-    w_hf: Annotated[float, typer.Option(help="Weight of the human feedback in [0, 10] (rlihf); start weight of a linear schedule.")] = 0.1,
-    w_hf_schedule: Annotated[str, typer.Option(help="constant, or linear from --w-hf to --w-hf-end over the run.")] = "constant",
-    w_hf_end: Annotated[Optional[float], typer.Option(help="Final weight of the linear schedule.")] = None,
+    seed: Annotated[int, typer.Option(help="Seed of SAC, the environment and the epoch draws.")] = TrainConfig.seed,
+    steps: Annotated[int, typer.Option(help="Training steps (control steps at 20 Hz).")] = TrainConfig.steps,
+    eval_every: Annotated[int, typer.Option(help="Checkpoint interval in steps; `rlihf evaluate` rolls every checkpoint out.")] = TrainConfig.eval_every,
+    w_hf: Annotated[float, typer.Option(help="Weight of the human feedback in [0, 10] (rlihf); start weight of a linear schedule.")] = TrainConfig.w_hf,
+    w_hf_schedule: Annotated[str, typer.Option(help="constant, or linear from --w-hf to --w-hf-end over the run.")] = TrainConfig.w_hf_schedule,
+    w_hf_end: Annotated[Optional[float], typer.Option(help="Final weight of the linear schedule.")] = TrainConfig.w_hf_end,
     decoder: Annotated[Optional[str], typer.Option("--decoder", help="Decoder key or prefix; default: the newest decoder.")] = None,
     epochs: Annotated[Optional[str], typer.Option("--epochs", help="EpochSet key or prefix whose epochs are replayed; default: the decoder's own.")] = None,
     feedback: Annotated[str, typer.Option(help="streaming (ring buffer and decoder every step) or lookup (precomputed; identical rewards).")] = "streaming",
-    action: Annotated[str, typer.Option(help="Arm control: position (4-dim action) or pose (7-dim).")] = "position",
-    horizon: Annotated[int, typer.Option(help="Control steps per episode.")] = 1000,
+    action: Annotated[str, typer.Option(help="Arm control: position (4-dim action) or pose (7-dim).")] = SceneConfig.action,
+    horizon: Annotated[int, typer.Option(help="Control steps per episode.")] = SceneConfig.horizon,
     shaping: Annotated[Optional[list[str]], typer.Option("--shaping", help="Dense shaping setting NAME=VALUE, repeatable (dense only), e.g. reach_weight=0.1; see README.")] = None,
-    lr: Annotated[float, typer.Option(help="SAC learning rate (SB3 default).")] = 3e-4,
-    buffer_size: Annotated[Optional[int], typer.Option(help="Replay buffer size in transitions; default: --steps (SB3's 1e6 never fills sooner).")] = None,
-    batch_size: Annotated[int, typer.Option(help="SAC batch size (SB3 default).")] = 256,
-    tau: Annotated[float, typer.Option(help="Target network Polyak coefficient (SB3 default).")] = 0.005,
-    gamma: Annotated[float, typer.Option(help="Discount factor (SB3 default).")] = 0.99,
-    learning_starts: Annotated[int, typer.Option(help="Random-action steps before learning (SB3 default).")] = 100,
-    train_freq: Annotated[int, typer.Option(help="Environment steps between gradient phases (SB3 default).")] = 1,
-    gradient_steps: Annotated[int, typer.Option(help="Gradient steps per phase (SB3 default).")] = 1,
-    ent_coef: Annotated[str, typer.Option(help="Entropy coefficient: auto, auto_<start> or a number (SB3 default auto).")] = "auto",
-    net_arch: Annotated[str, typer.Option(help="Hidden layer sizes of actor and critics, comma-separated.")] = "256,256",
-    demos: Annotated[int, typer.Option(help="Scripted-expert episodes put into the replay buffer before learning (0: SAC alone).")] = 0,
-    expert_starts: Annotated[float, typer.Option(help="Share of training episodes in [0, 1] that start part-way along the scripted expert's way (0: all from the start pose).")] = 0.0,
-    threads: Annotated[int, typer.Option(help="torch threads (1 lets two runs share this machine's 2 cores).")] = 1,
+    lr: Annotated[float, typer.Option(help="SAC learning rate (SB3 default).")] = SACSettings.learning_rate,
+    buffer_size: Annotated[Optional[int], typer.Option(help="Replay buffer size in transitions; default: --steps (SB3's 1e6 never fills sooner).")] = SACSettings.buffer_size,
+    batch_size: Annotated[int, typer.Option(help="SAC batch size (SB3 default).")] = SACSettings.batch_size,
+    tau: Annotated[float, typer.Option(help="Target network Polyak coefficient (SB3 default).")] = SACSettings.tau,
+    gamma: Annotated[float, typer.Option(help="Discount factor (SB3 default).")] = SACSettings.gamma,
+    learning_starts: Annotated[int, typer.Option(help="Random-action steps before learning (SB3 default).")] = SACSettings.learning_starts,
+    train_freq: Annotated[int, typer.Option(help="Environment steps between gradient phases (SB3 default).")] = SACSettings.train_freq,
+    gradient_steps: Annotated[int, typer.Option(help="Gradient steps per phase (SB3 default).")] = SACSettings.gradient_steps,
+    ent_coef: Annotated[str, typer.Option(help="Entropy coefficient: auto, auto_<start> or a number (SB3 default auto).")] = SACSettings.ent_coef,
+    net_arch: Annotated[str, typer.Option(help="Hidden layer sizes of actor and critics, comma-separated.")] = ",".join(map(str, SACSettings.net_arch)),
+    demos: Annotated[int, typer.Option(help="Scripted-expert episodes put into the replay buffer before learning (0: SAC alone).")] = SACSettings.demos,
+    expert_starts: Annotated[float, typer.Option(help="Share of training episodes in [0, 1] that start part-way along the scripted expert's way (0: all from the start pose).")] = SACSettings.expert_starts,
+    threads: Annotated[int, typer.Option(help="torch threads of this run (the results are exact for a given number of threads).")] = 1,
     tensorboard: Annotated[Optional[Path], typer.Option(help="Also write TensorBoard logs here (needs the tensorboard package).")] = None,
     store: StoreOption = DEFAULT_ROOT,
     quiet: QuietOption = False,
@@ -277,7 +284,7 @@ def train(
     from rlihf_cli.rl import train as stage
     from rlihf_cli.sim.env import TaskConfig
     from rlihf_cli.sim.rewards import RewardConfig, with_shaping
-    from rlihf_cli.sim.scene import ACTION_MODES, SceneConfig
+    from rlihf_cli.sim.scene import ACTION_MODES
 
     if shaping and reward != "dense":
         raise BadInput(f"--shaping sets the dense reward's shaping and does not apply to --reward {reward}.")
@@ -293,12 +300,12 @@ def train(
         raise BadInput(f"--net-arch must be comma-separated layer sizes such as 256,256, not {net_arch!r}.") from None
     if horizon < 1 or any(n < 1 for n in layers):
         raise BadInput(f"--horizon ({horizon}) and every --net-arch layer must be at least 1.")
-    sac = stage.SACSettings(
+    sac = SACSettings(
         learning_rate=lr, buffer_size=buffer_size, batch_size=batch_size, tau=tau, gamma=gamma, learning_starts=learning_starts,
         train_freq=train_freq, gradient_steps=gradient_steps, ent_coef=ent_coef, net_arch=layers, demos=demos,
         expert_starts=expert_starts,
     )
-    config = stage.TrainConfig(
+    config = TrainConfig(
         reward=reward, subject=subject, seed=seed, steps=steps, eval_every=eval_every, w_hf=w_hf, w_hf_schedule=w_hf_schedule,
         w_hf_end=w_hf_end, sac=sac, task=TaskConfig(scene=SceneConfig(action=action, horizon=horizon), rewards=rewards),
     )
@@ -327,8 +334,8 @@ def train(
 def evaluate(
     policy: Annotated[Optional[list[str]], typer.Option("--policy", help="Policy key or prefix, or expert / random; repeatable. Default: every policy in the store.")] = None,
     task_of: Annotated[Optional[str], typer.Option("--task-of", help="Policy key or prefix whose task the expert and random references are evaluated in; default: the task the named policies, else every policy in the store, share.")] = None,
-    rollouts: Annotated[int, typer.Option(help="Rollouts per checkpoint (deterministic policy).")] = 5,
-    seed_base: Annotated[int, typer.Option(help="Rollout i starts from seed seed_base + i, apart from training seeds.")] = 1_000_000,
+    rollouts: Annotated[int, typer.Option(help="Rollouts per checkpoint (deterministic policy).")] = EvaluationConfig.rollouts,
+    seed_base: Annotated[int, typer.Option(help="Rollout i starts from seed seed_base + i, apart from training seeds.")] = EvaluationConfig.seed_base,
     jobs: Annotated[int, typer.Option(help="Worker processes rolling out a policy's checkpoints at once (the results do not depend on it).")] = 1,
     store: StoreOption = DEFAULT_ROOT,
     quiet: QuietOption = False,
@@ -338,7 +345,7 @@ def evaluate(
     from rlihf_cli.rl import evaluate as stage
 
     s = Store(store)
-    config = stage.EvaluationConfig(rollouts=rollouts, seed_base=seed_base)
+    config = EvaluationConfig(rollouts=rollouts, seed_base=seed_base)
     config.check()
     if jobs < 1:
         raise BadInput(f"--jobs must be at least 1, not {jobs}.")

@@ -25,17 +25,18 @@ from pathlib import Path
 PACKAGE = "rlihf_cli"
 SOURCE_ROOT = Path(__file__).resolve().parent  # the installed rlihf_cli package; tests point it at a copy
 
-_SCENE = ("sim.env", "sim.geometry", "sim.metrics", "sim.path", "sim.rewards", "sim.robosuite_quiet", "sim.scene")
+_SCENE = ("sim.env", "sim.geometry", "sim.metrics", "sim.path", "sim.rewards", "sim.robosuite_quiet", "sim.scene", "sim.state", "migrate")
 _SIM = (*_SCENE, "sim.expert", "sim.observer")
 _ROBOT = ("torch", "stable-baselines3", "gymnasium", "mujoco", "robosuite", "numpy")
 
 # Per kind: the entry module of its stage first, then every rlihf module it computes with.
 MODULES: dict[str, tuple[str, ...]] = {
-    "epochs": ("eeg.preprocess", "eeg.readers", "eeg.spec", "eeg.synth", "eeg.brainvision", "eeg.montage"),
-    "decoder": ("eeg.decoder", "eeg.eegnet", "eeg.lda", "eeg.metrics"),
-    "policy": ("rl.train", "rl.callbacks", "rl.checkpoint", "rl.demos", "rl.episode_log", "rl.expert_starts", "rl.feedback",
-               "rl.reward", "rl.sac_settings", "eeg.streaming", "eeg.leakage", "tables", *_SIM),
-    "evaluation": ("rl.evaluate", "sim.rollout", *_SIM),
+    "epochs": ("eeg.preprocess", "eeg.preprocess_config", "eeg.readers", "eeg.spec", "eeg.synth", "eeg.brainvision", "eeg.montage"),
+    # the fold decoder runs online in RLIHF training: its code is in the decoder key, an input of every RLIHF run
+    "decoder": ("eeg.decoder", "eeg.decoder_config", "eeg.eegnet", "eeg.fold_decoder", "eeg.lda", "eeg.metrics"),
+    "policy": ("rl.train", "rl.train_config", "rl.callbacks", "rl.checkpoint", "rl.demos", "rl.episode_log", "rl.expert_starts",
+               "rl.feedback", "rl.reward", "rl.sac_settings", "eeg.streaming", "eeg.leakage", "tables", *_SIM),
+    "evaluation": ("rl.evaluate", "rl.evaluate_config", "sim.rollout", *_SIM),
     "report": ("report.build", "report.figures", "report.results", "report.stats", "rl.sac_settings", *_SCENE),
 }
 

@@ -26,6 +26,7 @@ import torch
 from torch import nn
 
 from rlihf_cli.artefacts import Decoder, EpochSet, match_subject
+from rlihf_cli.eeg.decoder_config import DecoderConfig
 from rlihf_cli.eeg.eegnet import EEGNet, EEGNetShape
 from rlihf_cli.eeg.lda import fit_lda, lda_channels, window_means
 from rlihf_cli.eeg.metrics import classification_metrics
@@ -33,56 +34,6 @@ from rlihf_cli.errors import BadInput
 from rlihf_cli.progress import Progress, Silent
 from rlihf_cli.durable import replace_atomically
 from rlihf_cli.store import Store
-
-
-@dataclass(frozen=True)
-class DecoderConfig:
-    """Options of ``rlihf pretrain-decoder`` that shape the result (all in the artefact key)."""
-
-    F1: int = 8  # EEGNet temporal filters
-    D: int = 2  # spatial filters per temporal filter
-    F2: int = 16  # separable-convolution filters
-    kernel_length: int | None = None  # temporal kernel in samples; None: half the sampling rate
-    separable_length: int = 16  # separable-convolution kernel, samples
-    dropout: float = 0.25  # dropout rate (0.25: the paper's cross-subject setting)
-    max_epochs: int = 30  # training epochs at most
-    patience: int = 5  # stop after this many epochs without a lower validation loss
-    batch_size: int = 64
-    lr: float = 1e-3  # Adam learning rate
-    val_fraction: float = 0.15  # share of the training subjects' epochs held out for early stopping
-    seed: int = 0
-    scale: float = 1e6  # volts -> microvolts before the network
-    subjects: tuple[str, ...] | None = None  # folds to run (held-out subjects); None: every subject
-    lda_tmin: float = 0.1  # LDA feature window start after onset, s
-    lda_tmax: float = 0.8  # LDA feature window end, s
-    lda_window: float = 0.05  # width of each windowed mean, s
-
-    def check(self) -> None:
-        for name in ("F1", "D", "F2", "separable_length", "max_epochs", "batch_size"):
-            if getattr(self, name) < 1:
-                raise BadInput(f"--{name.lower().replace('_', '-')} {getattr(self, name)} must be at least 1.")
-        if self.kernel_length is not None and self.kernel_length < 1:
-            raise BadInput(f"--kernel-length {self.kernel_length} must be at least 1 sample.")
-        if not 0 <= self.dropout < 1:
-            raise BadInput(f"--dropout {self.dropout} must be in [0, 1).")
-        if not 0 < self.val_fraction < 0.5:
-            raise BadInput(f"--val-fraction {self.val_fraction} must be in (0, 0.5).")
-        if self.lr <= 0:
-            raise BadInput(f"--lr {self.lr} must be positive.")
-        if self.patience < 1:
-            raise BadInput(f"--patience {self.patience} must be at least 1 epoch.")
-
-    def shape(self, n_channels: int, n_times: int, sfreq: float) -> EEGNetShape:
-        return EEGNetShape(
-            n_channels=n_channels,
-            n_times=n_times,
-            F1=self.F1,
-            D=self.D,
-            F2=self.F2,
-            kernel_length=self.kernel_length or int(round(sfreq / 2)),
-            separable_length=self.separable_length,
-            dropout=self.dropout,
-        )
 
 
 @dataclass
@@ -146,32 +97,6 @@ def logits(model: EEGNet, X: np.ndarray, scale: float, batch_size: int = 256) ->
 def predict_proba(model: EEGNet, X: np.ndarray, scale: float) -> np.ndarray:
     """p(error) for epochs ``X`` (volts)."""
     return torch.softmax(logits(model, X, scale), dim=1)[:, 1].numpy()
-
-
-class FoldDecoder:
-    """One fold's EEGNet, ready for online use: ``predict_proba(epochs) -> p_error``."""
-
-    def __init__(self, subject: str, model: EEGNet, scale: float, ch_names: list[str]):
-        self.subject = subject
-        self.model = model.eval()
-        self.scale = scale
-        self.ch_names = ch_names
-
-    def predict_proba(self, X: np.ndarray) -> np.ndarray:
-        """p(error) for ``[batch, channels, times]`` (or one ``[channels, times]``) epochs in volts.
-
-        Uses the network's spatial-first evaluation (``EEGNet.eval_logits``): the same
-        function, about 4x faster on one epoch, which is what the training loop asks for at
-        every control step.
-        """
-        X = np.asarray(X)
-        if X.ndim == 2:
-            X = X[None]
-        expected = (len(self.ch_names), self.model.shape.n_times)
-        if X.ndim != 3 or X.shape[1:] != expected:
-            raise BadInput(f"the decoder for subject {self.subject} expects epochs of {expected[0]} channels x {expected[1]} samples, got shape {X.shape}.")
-        x = torch.from_numpy(np.ascontiguousarray(X, dtype=np.float32) * np.float32(self.scale))
-        return torch.softmax(self.model.eval_logits(x), dim=1)[:, 1].numpy()
 
 
 def train_eegnet(

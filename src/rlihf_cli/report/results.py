@@ -16,11 +16,10 @@ import numpy as np
 
 from rlihf_cli.artefacts import Evaluation, Policy
 from rlihf_cli.errors import BadInput
-from rlihf_cli.rl.sac_settings import SAC_RECORDED_BEFORE
+from rlihf_cli.migrate import migrate_training
 from rlihf_cli.report.stats import PHASES, Comparison, compare, mean_std, run_phase_values
 from rlihf_cli.sim.env import evaluation_task
-from rlihf_cli.sim.rewards import RECORDED_BEFORE, without_shaping
-from rlihf_cli.sim.scene import SCENE_RECORDED_BEFORE
+from rlihf_cli.sim.rewards import without_shaping
 from rlihf_cli.store import Store
 
 TABLE_METRICS = (("success", "success rate"), ("path_efficiency", "path efficiency"), ("path_deviation", "path deviation (m)"))
@@ -114,13 +113,11 @@ def _flat(config: dict, prefix: str = "") -> dict:
 def training_settings(config: dict) -> dict:
     """A policy's recorded config, flat, as the settings that shaped its training: the shaping
     only for dense runs, and fields recorded before they existed at what those runs used."""
-    recorded = dict(config, sac=SAC_RECORDED_BEFORE | config.get("sac", {}))
-    task = config.get("task", {})
-    if config.get("reward") == "dense":
-        rewards = {k: list(v) if isinstance(v, tuple) else v for k, v in RECORDED_BEFORE.items()} | task.get("rewards", {})
-    else:
-        rewards = without_shaping(task.get("rewards", {}))
-    recorded["task"] = dict(task, rewards=rewards, scene=SCENE_RECORDED_BEFORE | task.get("scene", {}))
+    recorded = migrate_training(config)
+    rewards = {k: list(v) if isinstance(v, tuple) else v for k, v in recorded["task"]["rewards"].items()}
+    if config.get("reward") != "dense":
+        rewards = without_shaping(config.get("task", {}).get("rewards", {}))
+    recorded["task"] = dict(recorded["task"], rewards=rewards)
     return {k: v for k, v in _flat(recorded).items() if k not in REPLICATE_FIELDS}
 
 

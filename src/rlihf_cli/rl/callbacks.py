@@ -9,16 +9,27 @@ every RNG are exactly what the next step will start from.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Callable
+from typing import Callable, Protocol
 
 from stable_baselines3.common.callbacks import BaseCallback
 
 from rlihf_cli.faults import crash_point
 from rlihf_cli.progress import Progress
 from rlihf_cli.rl.episode_log import episode_row
+from rlihf_cli.rl.feedback import FeedbackTally
 
-if TYPE_CHECKING:
-    from rlihf_cli.rl.train import FeedbackTally, Run
+
+class CheckpointedRun(Protocol):
+    """What :class:`Checkpoints` needs of a training run (``rl.train.Run``)."""
+
+    next_checkpoint: int
+
+    @property
+    def eval_every(self) -> int: ...
+
+    def snapshot(self, model, step: int) -> None: ...
+
+    def checkpoint(self, model) -> None: ...
 
 
 class EpisodeLog(BaseCallback):
@@ -46,7 +57,7 @@ class EpisodeLog(BaseCallback):
 class TallyFeedback(BaseCallback):
     """Counts the decoder's online judgements against the observer's labels (RLIHF)."""
 
-    def __init__(self, tally: "FeedbackTally"):
+    def __init__(self, tally: FeedbackTally):
         super().__init__()
         self.tally = tally
 
@@ -76,13 +87,13 @@ class Checkpoints(BaseCallback):
     """A policy snapshot at every ``eval_every`` mark (what ``rlihf evaluate`` rolls out), and a resume
     checkpoint at the first episode boundary at or after each mark."""
 
-    def __init__(self, run: "Run"):
+    def __init__(self, run: CheckpointedRun):
         super().__init__()
         self.run = run
         self.at_episode_boundary = True  # training starts (or resumes) with an episode
 
     def _on_rollout_start(self) -> None:
-        step, every = self.num_timesteps, self.run.config.eval_every
+        step, every = self.num_timesteps, self.run.eval_every
         if step and step % every == 0:
             self.run.snapshot(self.model, step)
         if step >= self.run.next_checkpoint and self.at_episode_boundary:

@@ -11,13 +11,15 @@ them.
 from __future__ import annotations
 
 import csv
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
 
 from rlihf_cli.artefacts import Evaluation, Policy
 from rlihf_cli.errors import BadInput
+from rlihf_cli.migrate import migrate_training
+from rlihf_cli.rl.evaluate_config import EvaluationConfig
 from rlihf_cli.progress import Progress, Silent
 from rlihf_cli.sim.env import TaskConfig, evaluation_task, make_env
 from rlihf_cli.sim.observer import ObserverConfig
@@ -30,18 +32,6 @@ ROLLOUT_COLUMNS = (
     "step", "rollout", "seed", "steps", "success", "return_unified", "path_efficiency", "path_deviation",
     "collisions", "min_clearance", "error_fraction",
 )
-
-
-@dataclass(frozen=True)
-class EvaluationConfig:
-    rollouts: int = 5
-    """Episodes per checkpoint."""
-    seed_base: int = 1_000_000
-    """Evaluation episode i of every checkpoint starts from seed seed_base + i (training seeds are small)."""
-
-    def check(self) -> None:
-        if self.rollouts < 1:
-            raise BadInput(f"--rollouts must be at least 1, not {self.rollouts}.")
 
 
 def reference_task(policies: list[Policy]) -> TaskConfig:
@@ -160,7 +150,7 @@ def evaluate_policy(policy: Policy, store: Store, config: EvaluationConfig, prog
     progress = progress or Silent()
     config.check()
     task = TaskConfig.from_dict(policy.config["task"])
-    observer = ObserverConfig(**policy.config["observer"])
+    observer = ObserverConfig(**migrate_training(policy.config)["observer"])
 
     def build(staging: Path, work: Path) -> dict:
         targets = [(step, str(path)) for step, path in policy.checkpoints()]

@@ -115,6 +115,37 @@ class LookupFeedback:
         pass
 
 
+class FeedbackTally:
+    """Running counts of the decoder's online judgements against the observer's labels."""
+
+    def __init__(self, counts: dict | None = None):
+        self.counts = counts or {"tp": 0, "tn": 0, "fp": 0, "fn": 0, "p_sum_error": 0.0, "p_sum_correct": 0.0}
+
+    def add(self, error: bool, p_error: float) -> None:
+        predicted = p_error >= 0.5
+        self.counts[{(True, True): "tp", (False, False): "tn", (False, True): "fp", (True, False): "fn"}[(error, predicted)]] += 1
+        self.counts["p_sum_error" if error else "p_sum_correct"] += p_error
+
+    def summary(self) -> dict:
+        c = self.counts
+        n_error, n_correct = c["tp"] + c["fn"], c["tn"] + c["fp"]
+        total = n_error + n_correct
+
+        def ratio(a, b):
+            return round(a / b, 4) if b else None
+
+        return {
+            "steps": total,
+            "online_accuracy": ratio(c["tp"] + c["tn"], total),
+            "online_balanced_accuracy": round((c["tp"] / n_error + c["tn"] / n_correct) / 2, 4) if n_error and n_correct else None,
+            "mean_p_error_on_error_steps": ratio(c["p_sum_error"], n_error),
+            "mean_p_error_on_correct_steps": ratio(c["p_sum_correct"], n_correct),
+            "error_steps": n_error,
+            "correct_steps": n_correct,
+            **{k: c[k] for k in ("tp", "tn", "fp", "fn")},
+        }
+
+
 @dataclass(frozen=True)
 class WeightSchedule:
     """w_hf over training: ``constant`` at ``start``, or ``linear`` from ``start`` to ``end`` over ``steps``."""

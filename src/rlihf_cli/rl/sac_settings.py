@@ -50,6 +50,3 @@ class SACSettings:
             "policy_kwargs": {"net_arch": list(self.net_arch)},
         }
 
-
-SAC_RECORDED_BEFORE = {"demos": 0, "expert_starts": 0.0}
-"""The expert's help, off, as runs recorded before these settings existed were trained."""

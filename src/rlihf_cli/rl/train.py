@@ -13,7 +13,7 @@ from __future__ import annotations
 import json
 import shutil
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict
 from pathlib import Path
 from typing import Callable
 
@@ -29,121 +29,11 @@ from rlihf_cli.rl.checkpoint import ResumeCheckpoints, replay_buffer_sha256, res
 from rlihf_cli.rl.demos import add_expert_demos
 from rlihf_cli.rl.episode_log import EPISODE_LOG
 from rlihf_cli.rl.expert_starts import ExpertStarts
-from rlihf_cli.rl.feedback import FEEDBACK_MODES, SCHEDULES, EpochSampler, LookupFeedback, StreamingFeedback, WeightSchedule
-from rlihf_cli.rl.reward import TRAINING_REWARDS, TrainingReward
-from rlihf_cli.rl.sac_settings import SAC_RECORDED_BEFORE, SACSettings
-from rlihf_cli.sim.env import TaskConfig, make_env
-from rlihf_cli.sim.observer import ObserverConfig
-from rlihf_cli.sim.rewards import without_shaping
+from rlihf_cli.rl.feedback import FEEDBACK_MODES, EpochSampler, FeedbackTally, LookupFeedback, StreamingFeedback
+from rlihf_cli.rl.reward import TrainingReward
+from rlihf_cli.rl.train_config import TrainConfig
+from rlihf_cli.sim.env import make_env
 from rlihf_cli.store import Store
-
-
-@dataclass(frozen=True)
-class TrainConfig:
-    reward: str
-    """sparse, dense or rlihf."""
-    subject: str | None = None
-    """Whose EEG gives the feedback (rlihf only)."""
-    seed: int = 0
-    steps: int = 150_000
-    eval_every: int = 10_000
-    """Checkpoint interval in steps (the evaluation stage rolls every checkpoint out)."""
-    w_hf: float = 0.1
-    """Weight of the human feedback (rlihf); the start weight of a linear schedule."""
-    w_hf_schedule: str = "constant"
-    w_hf_end: float | None = None
-    """Final weight of a linear schedule."""
-    sac: SACSettings = field(default_factory=SACSettings)
-    task: TaskConfig = field(default_factory=TaskConfig)
-    observer: ObserverConfig = field(default_factory=ObserverConfig)
-
-    def check(self) -> None:
-        if self.reward not in TRAINING_REWARDS:
-            raise BadInput(f"--reward must be one of {', '.join(TRAINING_REWARDS)}, not {self.reward!r}.")
-        if self.reward == "rlihf" and not self.subject:
-            raise BadInput("--reward rlihf needs --subject: whose EEG gives the feedback.")
-        if self.reward != "rlihf" and self.subject:
-            raise BadInput(f"--subject is only used with --reward rlihf, not with --reward {self.reward}.")
-        if self.steps < 1 or self.eval_every < 1:
-            raise BadInput(f"--steps ({self.steps}) and --eval-every ({self.eval_every}) must be at least 1.")
-        if self.steps < self.eval_every:
-            raise BadInput(f"--steps {self.steps} is below --eval-every {self.eval_every}: the run would have no checkpoint to evaluate.")
-        for name, value in (("--w-hf", self.w_hf), ("--w-hf-end", self.w_hf_end)):
-            if value is not None and not 0.0 <= value <= 10.0:
-                raise BadInput(f"{name} must lie in [0, 10], not {value}.")
-        if self.reward == "rlihf":
-            # w_hf * (1 - p_error) is paid on every step and success ends the episode: above this bound
-            # the discounted feedback of never finishing, w_hf / (1 - gamma), beats the success bonus.
-            bound = (1.0 - self.sac.gamma) * self.task.rewards.success_bonus
-            heaviest = max(self.w_hf, self.w_hf_end if self.w_hf_end is not None else self.w_hf)
-            if heaviest > bound:
-                raise BadInput(
-                    f"--w-hf {heaviest:g} is above (1 - gamma) x success bonus = {bound:g}: a policy would earn more feedback "
-                    "by never placing the can than by placing it; lower the weight or --gamma."
-                )
-        if self.w_hf_schedule not in SCHEDULES:
-            raise BadInput(f"--w-hf-schedule must be one of {', '.join(SCHEDULES)}, not {self.w_hf_schedule!r}.")
-        if self.w_hf_schedule == "linear" and self.w_hf_end is None:
-            raise BadInput("--w-hf-schedule linear needs --w-hf-end, the weight at the end of training.")
-        if self.sac.learning_rate <= 0 or self.sac.batch_size < 1 or not 0 < self.sac.gamma <= 1 or not 0 < self.sac.tau <= 1:
-            raise BadInput("SAC settings out of range: --lr and --batch-size must be positive, --gamma and --tau in (0, 1].")
-        if self.sac.demos < 0:
-            raise BadInput(f"--demos must be 0 or more expert episodes, not {self.sac.demos}.")
-        if not 0.0 <= self.sac.expert_starts <= 1.0:
-            raise BadInput(f"--expert-starts must be a share of episodes in [0, 1], not {self.sac.expert_starts}.")
-        if self.sac.ent_coef != "auto" and not self.sac.ent_coef.startswith("auto_"):
-            try:
-                float(self.sac.ent_coef)
-            except ValueError:
-                raise BadInput(f"--ent-coef must be 'auto', 'auto_<start>' or a number, not {self.sac.ent_coef!r}.") from None
-
-    def as_key_config(self) -> dict:
-        """The config that names the artefact: the feedback weights only where they matter."""
-        config = asdict(self)
-        for name, unused in SAC_RECORDED_BEFORE.items():  # runs without them keep the keys they had before these existed
-            if config["sac"][name] == unused:
-                del config["sac"][name]
-        if self.reward != "dense":  # so that a change to the shaping keeps sparse and RLIHF runs cached
-            config["task"]["rewards"] = without_shaping(config["task"]["rewards"])
-        if self.reward != "rlihf":
-            config.update(w_hf=None, w_hf_schedule=None, w_hf_end=None)
-        elif self.w_hf_schedule == "constant":
-            config.update(w_hf_end=None)
-        return config | {"algorithm": "SAC (stable-baselines3)"}
-
-    def schedule(self) -> WeightSchedule:
-        return WeightSchedule(self.w_hf_schedule, self.w_hf, self.w_hf if self.w_hf_end is None else self.w_hf_end, self.steps)
-
-
-class FeedbackTally:
-    """Running counts of the decoder's online judgements against the observer's labels."""
-
-    def __init__(self, counts: dict | None = None):
-        self.counts = counts or {"tp": 0, "tn": 0, "fp": 0, "fn": 0, "p_sum_error": 0.0, "p_sum_correct": 0.0}
-
-    def add(self, error: bool, p_error: float) -> None:
-        predicted = p_error >= 0.5
-        self.counts[{(True, True): "tp", (False, False): "tn", (False, True): "fp", (True, False): "fn"}[(error, predicted)]] += 1
-        self.counts["p_sum_error" if error else "p_sum_correct"] += p_error
-
-    def summary(self) -> dict:
-        c = self.counts
-        n_error, n_correct = c["tp"] + c["fn"], c["tn"] + c["fp"]
-        total = n_error + n_correct
-
-        def ratio(a, b):
-            return round(a / b, 4) if b else None
-
-        return {
-            "steps": total,
-            "online_accuracy": ratio(c["tp"] + c["tn"], total),
-            "online_balanced_accuracy": round((c["tp"] / n_error + c["tn"] / n_correct) / 2, 4) if n_error and n_correct else None,
-            "mean_p_error_on_error_steps": ratio(c["p_sum_error"], n_error),
-            "mean_p_error_on_correct_steps": ratio(c["p_sum_correct"], n_correct),
-            "error_steps": n_error,
-            "correct_steps": n_correct,
-            **{k: c[k] for k in ("tp", "tn", "fp", "fn")},
-        }
 
 
 class Run:
@@ -171,6 +61,10 @@ class Run:
         self.next_checkpoint = config.eval_every
         self.finished: dict | None = None  # the final state, once training is over
         self._started = time.perf_counter()
+
+    @property
+    def eval_every(self) -> int:
+        return self.config.eval_every
 
     # -- state ---------------------------------------------------------------------------------
 

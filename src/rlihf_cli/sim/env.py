@@ -15,9 +15,11 @@ from dataclasses import asdict, dataclass, field, replace
 import gymnasium as gym
 import numpy as np
 
+from rlihf_cli.migrate import migrate_task
 from rlihf_cli.sim.path import IdealPath, PathConfig, clearances, ideal_path
-from rlihf_cli.sim.rewards import DENSE_ONLY_FIELDS, RECORDED_BEFORE, REWARD_MODES, RewardConfig, task_rewards
-from rlihf_cli.sim.scene import SCENE_RECORDED_BEFORE, TABLE_TOP, ObstaclePlacement, SceneConfig, geoms_bounds, make_task, obstacle_boxes
+from rlihf_cli.sim.state import TaskState
+from rlihf_cli.sim.rewards import DENSE_ONLY_FIELDS, REWARD_MODES, RewardConfig, task_rewards
+from rlihf_cli.sim.scene import TABLE_TOP, ObstaclePlacement, SceneConfig, geoms_bounds, make_task, obstacle_boxes
 
 ENV_ID = "rlihf/ClutteredPickPlace-v0"
 _ROBOT, _OTHER = -1, -2
@@ -39,59 +41,17 @@ class TaskConfig:
     @classmethod
     def from_dict(cls, data: dict) -> "TaskConfig":
         """The config back from its JSON form (as recorded in an artefact's manifest)."""
-        scene = SCENE_RECORDED_BEFORE | data["scene"]
+        data = migrate_task(data)
+        scene = dict(data["scene"])
         scene["obstacles"] = tuple(ObstaclePlacement(**o) for o in scene["obstacles"])
         for name in ("can_xy", "goal_xy"):
             scene[name] = tuple(scene[name])
-        rewards = RECORDED_BEFORE | data["rewards"]
+        rewards = dict(data["rewards"])
         rewards["reach_scales"] = tuple(rewards["reach_scales"])
         return cls(
             scene=SceneConfig(**scene), path=PathConfig(**data["path"]), rewards=RewardConfig(**rewards),
             rest_tolerance=data["rest_tolerance"],
         )
-
-
-@dataclass(frozen=True)
-class TaskState:
-    """What one control step left behind: positions (metres, world frame) and judgements."""
-
-    step: int
-    eef: np.ndarray
-    can: np.ndarray
-    grasped: bool
-    contacts: np.ndarray
-    """Per obstacle: arm or gripper touching it."""
-    clearances: np.ndarray
-    """Per obstacle: distance from the gripper (and the can it holds) to the obstacle."""
-    success: bool
-    progress: float
-    """Arc length along the ideal path reached so far (metres; the carry part counts only while grasped)."""
-    deviation: float
-    """Distance from the end effector to the active part of the ideal path (metres)."""
-    next_waypoint: np.ndarray
-
-    @property
-    def stage(self) -> str:
-        return "placed" if self.success else "carry" if self.grasped else "reach"
-
-    @property
-    def in_contact(self) -> bool:
-        return bool(self.contacts.any())
-
-    def info(self, obstacle_names: list[str]) -> dict:
-        return {
-            "eef_pos": self.eef.copy(),
-            "can_pos": self.can.copy(),
-            "grasped": self.grasped,
-            "clearance": dict(zip(obstacle_names, map(float, self.clearances))),
-            "contact": dict(zip(obstacle_names, map(bool, self.contacts))),
-            "min_clearance": float(self.clearances.min()),
-            "in_contact": self.in_contact,
-            "is_success": self.success,
-            "stage": self.stage,
-            "progress": self.progress,
-            "deviation": self.deviation,
-        }
 
 
 class ClutteredPickPlaceEnv(gym.Env):
@@ -234,6 +194,6 @@ def make_env(config: TaskConfig | None = None, reward: str = "dense") -> gym.Env
 
 
 def register() -> None:
-    """Register ``rlihf/ClutteredPickPlace-v0`` with gymnasium (idempotent)."""
+    """Register ``rlihf/ClutteredPickPlace-v0`` with gymnasium (idempotent; ``import rlihf_cli`` calls it)."""
     if ENV_ID not in gym.registry:
-        gym.register(ENV_ID, entry_point=ClutteredPickPlaceEnv, max_episode_steps=SceneConfig().horizon)
+        gym.register(ENV_ID, entry_point=f"{__name__}:ClutteredPickPlaceEnv", max_episode_steps=SceneConfig().horizon)

@@ -31,13 +31,11 @@ from __future__ import annotations
 
 from collections import deque
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import numpy as np
 
-if TYPE_CHECKING:
-    from rlihf_cli.sim.env import TaskState
-    from rlihf_cli.sim.path import IdealPath
+from rlihf_cli.sim.path import IdealPath
+from rlihf_cli.sim.state import TaskState
 
 REASONS = ("collision", "clearance", "off-path", "away", "stall")
 

@@ -34,13 +34,11 @@ along it (the carry part counts only while the can is grasped), ``phi = s / L``.
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
-from typing import TYPE_CHECKING
 
 import numpy as np
 
-if TYPE_CHECKING:
-    from rlihf_cli.sim.env import TaskState
-    from rlihf_cli.sim.path import IdealPath
+from rlihf_cli.sim.path import IdealPath
+from rlihf_cli.sim.state import TaskState
 
 REWARD_MODES = ("sparse", "dense", "unified")
 _SHAPING_VALUES = {
@@ -60,10 +58,6 @@ DENSE_ONLY_FIELDS = tuple(_SHAPING_VALUES)
 def without_shaping(rewards: dict) -> dict:
     """A recorded reward config less the dense-only fields: what sparse and RLIHF runs read."""
     return {k: v for k, v in rewards.items() if k not in DENSE_ONLY_FIELDS}
-
-
-RECORDED_BEFORE = {"reach_scales": (2.0,), "centring_scale": None, "lift_share": None, "grasp_distance": None}
-"""What runs whose configs were recorded before these fields existed were trained with."""
 
 
 @dataclass(frozen=True)

@@ -68,10 +68,6 @@ class SceneConfig:
     leaves at 3 m/s); at 10 the scripted expert carried all 45 cans of a test to the goal."""
 
 
-SCENE_RECORDED_BEFORE = {"impratio": 20.0}
-"""Scene settings that older artefacts do not record, at the value those were made with (robosuite's)."""
-
-
 def controller_config(action: str) -> dict:
     """robosuite's BASIC composite controller for Jaco with the chosen arm part (OSC_POSITION or OSC_POSE)."""
     if action not in ACTION_MODES:
