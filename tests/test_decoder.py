@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import zipfile
+
 import numpy as np
 import pytest
 import torch
@@ -126,6 +128,10 @@ def test_same_seed_same_metrics_other_seed_differs(tmp_path):
         decoder = stage.run(DecoderConfig(**{**config.__dict__, "seed": seed}), store_epochset(store, cohort, 64.0, FRONTAL_8), store, threads=1)
         metrics.append((decoder.directory / Decoder.METRICS).read_bytes())
         assert decoder.folds == ["01"] and decoder.config["subjects"] == ["01"]
+        # the fold's file is the same bytes in any process: torch names its archive after a path's
+        # stem, and the temporary file's stem holds the pid
+        with zipfile.ZipFile(decoder.directory / "folds" / "sub-01.pt") as archive:
+            assert {name.split("/")[0] for name in archive.namelist()} == {"archive"}
     assert metrics[0] == metrics[1]
     assert metrics[0] != metrics[2]
 

@@ -240,6 +240,7 @@ class Store:
                     final.parent.mkdir(parents=True, exist_ok=True)
                     fsync_path(self.root)
                 debris = self.to_trash(final) if final.exists() or final.is_symlink() else None  # no readable manifest: no artefact
+                crash_point("store:before-rename")
                 os.rename(staging, final)
                 fsync_path(final.parent)
                 fsync_path(staging.parent)

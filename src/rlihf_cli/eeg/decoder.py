@@ -31,6 +31,7 @@ from rlihf_cli.eeg.eegnet import EEGNet, EEGNetShape
 from rlihf_cli.eeg.lda import fit_lda, lda_channels, window_means
 from rlihf_cli.eeg.metrics import classification_metrics
 from rlihf_cli.errors import BadInput
+from rlihf_cli.faults import crash_point
 from rlihf_cli.progress import Progress, Silent
 from rlihf_cli.durable import replace_atomically
 from rlihf_cli.store import Store
@@ -206,11 +207,12 @@ def train_fold(job: FoldJob, cohort: Cohort | None = None, on_epoch: Callable[[]
 
     rows = [row("eegnet", p_val, p_test, len(history), best_epoch), row("lda", lda_val, lda_test, 0, 0)]
     weights_path, result_path = _fold_files(Path(job.work_dir), job.held_out)
-    with replace_atomically(weights_path) as tmp:
-        torch.save(model.state_dict(), tmp)
+    with replace_atomically(weights_path) as tmp, open(tmp, "wb") as fh:  # a file object: torch names the archive
+        torch.save(model.state_dict(), fh)  # after a path's stem (here with the pid), a stream's is fixed
     result = {"metrics": rows, "history": [{"subject": job.held_out, **h} for h in history], "indices": {"train": train.tolist(), "val": val.tolist(), "test": test.tolist()}}
     with replace_atomically(result_path) as tmp:  # the fold counts as done once this exists
         tmp.write_text(json.dumps(result))
+    crash_point("decoder:fold-done")
     return result
 
 

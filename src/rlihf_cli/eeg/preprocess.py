@@ -22,6 +22,7 @@ from rlihf_cli.eeg.readers import Recording, combined_hash, find_recordings, has
 from rlihf_cli.eeg.preprocess_config import PreprocessConfig
 from rlihf_cli.eeg.spec import DatasetSpec
 from rlihf_cli.errors import BadInput
+from rlihf_cli.faults import crash_point
 from rlihf_cli.progress import Progress, Silent
 from rlihf_cli.durable import replace_atomically
 from rlihf_cli.store import Store
@@ -203,6 +204,7 @@ def run(config: PreprocessConfig, raw_dir: Path, store: Store, progress: Progres
                 progress.note(f"sub-{subject}: resumed from an earlier, interrupted run")
             else:
                 _save_part(part, preprocess_subject(subject, recs, opened, config, channels, hashes, raw_dir))
+                crash_point("preprocess:subject-done")
             progress.advance()
         attrs = {
             "sfreq": config.sfreq,
