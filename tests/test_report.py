@@ -20,6 +20,8 @@ from rlihf_cli.sim.env import TaskConfig
 from rlihf_cli.sim.scene import SceneConfig
 from rlihf_cli.store import Store
 
+FIGURE_FILES = ("fig4_return_per_subject.png", "fig5_decoder_accuracy.png", "fig6_feedback_weight.png", "fig7_trajectories.png",
+                "fig8_feedback_weight_one_subject.png", "fig9_decoder_vs_success.png")
 SHORT_TASK = TaskConfig(scene=SceneConfig(horizon=60))
 TINY_SAC = SACSettings(learning_starts=50, batch_size=32, net_arch=(32, 32))
 
@@ -58,20 +60,21 @@ def test_report_holds_the_table_every_figure_and_the_keys(smoke, cli, tmp_path):
     code, stdout, _ = cli("report", "--store", store.root, "--out", out, "--quiet")
     assert code == 0 and len(stdout.split()) == 1
     names = {p.name for p in out.iterdir()}
-    assert {"report.md", "report.html", "phase_table.csv", "comparisons.csv", "decoder_accuracy.csv", "fig4_return_per_subject.png",
-            "fig5_decoder_accuracy.png", "fig6_feedback_weight.png", "fig7_trajectories.png"} <= names
+    assert {"report.md", "report.html", "phase_table.csv", "comparisons.csv", "decoder_accuracy.csv", "probability_of_improvement.csv",
+            "decoder_vs_success.csv", "verdict.json", *FIGURE_FILES} <= names
     markdown = (out / "report.md").read_text()
-    assert "| phase | method | success rate | path efficiency | path deviation (m) |" in markdown
+    assert ("| phase | method | n | success rate | thesis | return | path efficiency | thesis | path deviation (m) | thesis |"
+            in markdown)
     caption = next(line for line in markdown.splitlines() if line.startswith("*Fig. 5"))
     assert "held-out" in caption and "simulated observer's label" in caption and "not on new EEG" in caption
     assert "below the thesis protocol of 150000 steps" in markdown
     for evaluation in evaluations.values():
         assert evaluation.key[:12] in markdown
     html = (out / "report.html").read_text()
-    assert html.count("data:image/png;base64,") == 4
+    assert html.count("data:image/png;base64,") == len(FIGURE_FILES)
     from matplotlib.image import imread
 
-    for figure in ("fig4_return_per_subject.png", "fig5_decoder_accuracy.png", "fig6_feedback_weight.png", "fig7_trajectories.png"):
+    for figure in FIGURE_FILES:
         data = (out / figure).read_bytes()
         assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
         assert imread(out / figure)[..., :3].std() > 0.05  # not a blank canvas
@@ -90,9 +93,42 @@ def test_table_numbers_agree_with_the_evaluation_artefacts(smoke, tmp_path):
         for phase, value in expected.items():
             row = rows[(phase, method)]
             assert float(row["path_deviation_mean"]) == pytest.approx(value) and row["path_deviation_n"] == "1"
+            assert float(row["path_deviation_iqm"]) == float(row["path_deviation_iqm_low"]) == pytest.approx(value)  # one run
+    assert (rows[("Late", "RL dense")]["success_thesis_mean"], rows[("Late", "RL dense")]["success_thesis_std"]) == ("0.54", "0.45")
+    assert rows[("Late", "RLIHF (w_hf = 0.4)")]["path_deviation_thesis_mean"] == "0.45" and rows[("Late", "RL sparse")]["return_unified_thesis_mean"] == ""
     with open(report.directory / report.TESTS, newline="") as fh:
         tests = list(csv.reader(fh))[1:]
     assert tests and all("too few runs" in row[-1] for row in tests)  # one run per condition: no test claimed
+    with open(report.directory / "probability_of_improvement.csv", newline="") as fh:
+        improvements = list(csv.DictReader(fh))
+    assert len(improvements) == 3 * 4 * 2 * 2  # phases x metrics x RLIHF weights x baselines
+    assert all(r["note"].startswith("too few runs") and r["n_rlihf"] == r["n_baseline"] == "1" for r in improvements)
+
+
+def test_verdict_says_the_runs_are_too_few_and_below_the_budget(smoke, tmp_path):
+    from rlihf_cli.report.build import run as build_report
+    from rlihf_cli.report.verdict import STATUSES
+
+    store, evaluations, _, decoders = smoke
+    report = build_report(store, out=tmp_path / "r")
+    verdict = json.loads((tmp_path / "r" / "verdict.json").read_text())
+    assert {"paragraph", "findings", "rules", "steps", "below_thesis_budget"} <= verdict.keys() and verdict["below_thesis_budget"]
+    assert all(f["status"] in STATUSES and f["text"] and f["thesis"] for f in verdict["findings"])
+    above = [f for f in verdict["findings"] if f["name"] == "above_sparse"]
+    assert [f["condition"] for f in above] == ["RLIHF (w_hf = 0.1)", "RLIHF (w_hf = 0.4)"] and {f["status"] for f in above} == {"too few runs"}
+    markdown = (tmp_path / "r" / "report.md").read_text()
+    assert markdown.index("## Verdict") < markdown.index("## Phase table") and verdict["paragraph"] in markdown
+    assert "below the thesis's 150000 steps" in verdict["paragraph"] and "Too few runs (fewer than 3 a side" in verdict["paragraph"]
+    assert "0.54 ± 0.45" in markdown and "0.45 ± 0.10 †" in markdown  # the thesis's numbers beside ours; † at w_hf 0.4
+    assert [v["status"] for v in report.summary["verdict"]] == [f["status"] for f in verdict["findings"]]
+    with open(tmp_path / "r" / "decoder_vs_success.csv", newline="") as fh:
+        points = list(csv.DictReader(fh))
+    for decoder, name in zip(decoders, ("rlihf", "rlihf 0.4")):
+        balanced = next(m["balanced_accuracy"] for m in decoder.metrics() if m["model"] == "eegnet" and m["subject"] == "02")
+        mine = [p for p in points if p["policy"] == evaluations[name].summary["policy"]]
+        assert len(mine) == 1 and float(mine[0]["held_out_balanced_accuracy"]) == pytest.approx(balanced)
+        late = run_phase_values(evaluations[name].rows(), "success", phases_for(240))["Late"]
+        assert float(mine[0]["late_success"]) == pytest.approx(late)
 
 
 def test_report_on_partial_results_lists_what_is_missing(tmp_path, cli):

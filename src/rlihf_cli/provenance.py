@@ -37,7 +37,8 @@ MODULES: dict[str, tuple[str, ...]] = {
     "policy": ("rl.train", "rl.train_config", "rl.callbacks", "rl.checkpoint", "rl.demos", "rl.episode_log", "rl.expert_starts",
                "rl.feedback", "rl.reward", "rl.sac_settings", "eeg.streaming", "eeg.leakage", "tables", *_SIM),
     "evaluation": ("rl.evaluate", "rl.evaluate_config", "sim.rollout", *_SIM),
-    "report": ("report.build", "report.figures", "report.results", "report.stats", "rl.sac_settings", *_SCENE),
+    "report": ("report.build", "report.figures", "report.results", "report.robust", "report.stats", "report.thesis_numbers",
+               "report.verdict", "rl.sac_settings", *_SCENE),
 }
 
 # Per kind: the libraries (distribution names) whose version can change what it computes.

@@ -1,11 +1,13 @@
 """The thesis's figures as PNG files (matplotlib, no display needed).
 
-Fig. 4: evaluation return per subject, RLIHF against the sparse and dense baselines, mean
-over seeds with the spread shaded. Fig. 5: decoder accuracy per subject, pretraining
-(held-out fold) against online (during RLIHF training), per decoder and epoch set, with the
-LDA baseline. Fig. 6: return curves for each feedback weight. Expert and random levels are
-drawn where they were evaluated. A figure without data says so on its face instead of being
-left out.
+Fig. 4: evaluation return per subject, RLIHF (each feedback weight run for the subject)
+against the sparse and dense baselines, mean over seeds with the spread shaded. Fig. 5:
+decoder accuracy per subject, pretraining (held-out fold) against online (during RLIHF
+training), per decoder and epoch set, with the LDA baseline. Fig. 6: return curves for each
+feedback weight. Beyond the thesis: the feedback weights on one subject (Fig. 8), and each
+subject's decoder accuracy beside its policies' Late success (Fig. 9). Expert and random
+levels are drawn where they were evaluated. A figure without data says so on its face
+instead of being left out.
 """
 
 from __future__ import annotations
@@ -15,9 +17,16 @@ from pathlib import Path
 
 import numpy as np
 
-from rlihf_cli.report.results import MAIN_W_HF, Run, condition_name
+from rlihf_cli.report.results import Run
 
 COLOURS = {"RL sparse": "tab:gray", "RL dense": "tab:blue"}
+WEIGHT_COLOURS = ("tab:orange", "tab:red", "tab:purple", "tab:green", "tab:brown", "tab:pink", "tab:olive", "tab:cyan")
+
+
+def weight_colour(runs: list[Run], w_hf: float) -> str:
+    """One colour per feedback weight, the same in every figure of a report."""
+    weights = sorted({r.w_hf for r in runs if r.reward == "rlihf"})
+    return WEIGHT_COLOURS[weights.index(w_hf) % len(WEIGHT_COLOURS)]
 
 
 def _pyplot():
@@ -58,8 +67,7 @@ def _empty(ax, message: str) -> None:
 def return_curves_per_subject(runs: list[Run], path: Path) -> Path:
     """Fig. 4."""
     plt = _pyplot()
-    main = condition_name("rlihf", MAIN_W_HF)
-    subjects = sorted({r.subject for r in runs if r.condition == main})
+    subjects = sorted({r.subject for r in runs if r.reward == "rlihf" and r.subject is not None})
     cols = min(4, max(1, len(subjects)))
     rows = max(1, math.ceil(len(subjects) / cols))
     fig, axes = plt.subplots(rows, cols, figsize=(3.6 * cols, 2.8 * rows), squeeze=False, sharey=True)
@@ -72,13 +80,16 @@ def return_curves_per_subject(runs: list[Run], path: Path) -> Path:
             baseline = [r for r in runs if r.condition == condition]
             if baseline:
                 _band(ax, baseline, condition, COLOURS[condition])
-        _band(ax, [r for r in runs if r.condition == main and r.subject == subject], "RLIHF", "tab:orange")
+        mine = [r for r in runs if r.reward == "rlihf" and r.subject == subject]
+        for w in sorted({r.w_hf for r in mine}):
+            _band(ax, [r for r in mine if r.w_hf == w], f"RLIHF w_hf = {w:g}", weight_colour(runs, w))
         _references(ax, runs)
         ax.set_title(f"subject {subject}")
         ax.set_xlabel("training steps (k)")
     axes[0, 0].set_ylabel("unified return")
     if subjects:
-        axes.ravel()[0].legend(fontsize=7)
+        for ax in axes.ravel()[:len(subjects)]:
+            ax.legend(fontsize=6)
     fig.suptitle("Evaluation return (mean ± std over seeds)")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
@@ -133,13 +144,88 @@ def feedback_weight_curves(runs: list[Run], path: Path) -> Path:
         if baseline:
             _band(ax, baseline, condition, COLOURS[condition])
     for w in weights:
-        _band(ax, [r for r in runs if r.reward == "rlihf" and r.w_hf == w], f"RLIHF w_hf = {w:g}")
+        members = [r for r in runs if r.reward == "rlihf" and r.w_hf == w]
+        _band(ax, members, f"RLIHF w_hf = {w:g}, {len({r.subject for r in members})} subject(s)", weight_colour(runs, w))
     _references(ax, runs)
     ax.set_xlabel("training steps (k)")
     ax.set_ylabel("unified return")
     ax.set_title("Effect of the feedback weight")
     if ax.lines:
         ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def feedback_weight_one_subject(runs: list[Run], subject: str | None, late: tuple[int, int], path: Path) -> Path:
+    """Fig. 8: the feedback weights compared on one subject: return curves per w_hf with the
+    baselines (left), and each run's Late success (right, one dot per run, the IQM as a bar),
+    so that the weights are compared on the same person's feedback."""
+    from rlihf_cli.report.robust import iqm
+    from rlihf_cli.report.stats import run_phase_values
+
+    plt = _pyplot()
+    fig, (curves, late_ax) = plt.subplots(1, 2, figsize=(10, 3.6), gridspec_kw={"width_ratios": [3, 2]})
+    mine = [r for r in runs if r.reward == "rlihf" and r.subject == subject]
+    if subject is None:
+        _empty(curves, "no RLIHF runs evaluated yet")
+        _empty(late_ax, "")
+    else:
+        groups = [(c, [r for r in runs if r.condition == c], COLOURS[c]) for c in COLOURS if any(r.condition == c for r in runs)]
+        groups += [(f"w_hf = {w:g}", [r for r in mine if r.w_hf == w], weight_colour(runs, w)) for w in sorted({r.w_hf for r in mine})]
+        for label, members, colour in groups:
+            _band(curves, members, label, colour)
+        _references(curves, runs)
+        curves.set_xlabel("training steps (k)")
+        curves.set_ylabel("unified return")
+        curves.legend(fontsize=7)
+        phases = (("Late", *late),)
+        for i, (label, members, colour) in enumerate(groups):
+            values = [v["Late"] for r in members for v in [run_phase_values(r.rows, "success", phases)] if "Late" in v]
+            if values:
+                jitter = np.linspace(-0.15, 0.15, len(values)) if len(values) > 1 else np.zeros(1)
+                late_ax.scatter(i + jitter, values, color=colour, s=18, zorder=3)
+                late_ax.hlines(float(iqm(values)), i - 0.3, i + 0.3, color=colour, linewidth=2)
+        late_ax.set_xticks(range(len(groups)), [f"{label}\n(n={len(m)})" for label, m, _ in groups], fontsize=7)
+        late_ax.set_ylim(-0.05, 1.05)
+        late_ax.set_ylabel("Late success rate")
+        late_ax.set_title("Late success per run (bar: IQM)", fontsize=9)
+    fig.suptitle(f"Feedback weight on subject {subject}" if subject is not None else "Feedback weight on one subject")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def decoder_vs_success(points: list[dict], correlations: dict[str, str], runs: list[Run], path: Path) -> Path:
+    """Fig. 9: each RLIHF run's Late success against the held-out balanced accuracy of the fold that
+    gave its feedback (small dots), each subject's mean (large markers), one colour per feedback
+    weight; ``points``: :func:`results.decoder_success_points`; ``correlations``: condition -> its
+    rank correlation in words, for the legend."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(6, 4))
+    if not points:
+        _empty(ax, "no RLIHF run with decoder metrics evaluated yet")
+    for condition in sorted({p["condition"] for p in points}):
+        mine = [p for p in points if p["condition"] == condition]
+        w = next(r.w_hf for r in runs if r.condition == condition)
+        colour = weight_colour(runs, w)
+        ax.scatter([p["held_out_balanced_accuracy"] for p in mine], [p["late_success"] for p in mine], color=colour, s=14, alpha=0.6)
+        subjects = sorted({p["subject"] for p in mine})
+        xs = [next(p["held_out_balanced_accuracy"] for p in mine if p["subject"] == s) for s in subjects]
+        ys = [float(np.mean([p["late_success"] for p in mine if p["subject"] == s])) for s in subjects]
+        ax.scatter(xs, ys, color=colour, s=70, marker="D", edgecolor="black", label=f"{condition}: {correlations.get(condition, '')}")
+        for s, x, y in zip(subjects, xs, ys):
+            ax.annotate(s, (x, y), textcoords="offset points", xytext=(5, 4), fontsize=7)
+    if points:
+        ax.axvline(0.5, color="gray", linewidth=0.8, linestyle=":")
+        ax.set_xlim(min(0.45, min(p["held_out_balanced_accuracy"] for p in points) - 0.02), 1.0)
+        ax.set_ylim(-0.05, 1.05)
+        ax.legend(fontsize=6, loc="upper left")
+    ax.set_xlabel("held-out balanced accuracy of the subject's fold")
+    ax.set_ylabel("Late success rate")
+    ax.set_title("Decoder accuracy and policy success (dots: runs, diamonds: subjects)", fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

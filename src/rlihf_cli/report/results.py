@@ -17,14 +17,19 @@ import numpy as np
 from rlihf_cli.artefacts import Evaluation, Policy
 from rlihf_cli.errors import BadInput
 from rlihf_cli.migrate import migrate_training
+from rlihf_cli.report.robust import Estimate, Improvement, improvement_interval, iqm_interval
 from rlihf_cli.report.stats import PHASES, Comparison, compare, mean_std, run_phase_values
 from rlihf_cli.sim.env import evaluation_task
 from rlihf_cli.sim.rewards import without_shaping
 from rlihf_cli.store import Store
 
-TABLE_METRICS = (("success", "success rate"), ("path_efficiency", "path efficiency"), ("path_deviation", "path deviation (m)"))
+TABLE_METRICS = (("success", "success rate"), ("return_unified", "return"), ("path_efficiency", "path efficiency"),
+                 ("path_deviation", "path deviation (m)"))
+HIGHER_IS_BETTER = {"success": True, "return_unified": True, "path_efficiency": True, "path_deviation": False}
+"""Which way each metric improves (the thesis's arrows): a lower path deviation is better."""
 MAIN_W_HF = 0.1
-"""The thesis's RLIHF condition; other weights are the ablation (Fig. 6)."""
+"""The thesis's default RLIHF condition (its phase table's), listed as missing when no RLIHF run is present."""
+BASELINES = ("RL sparse", "RL dense")
 
 
 def condition_name(reward: str, w_hf: float | None) -> str:
@@ -194,8 +199,33 @@ def _check_evaluated_once(runs: list[Run]) -> None:
             raise BadInput(f"policy {policy[:8]} has {len(keys)} evaluations ({', '.join(keys)}); choose one with --evaluations.")
 
 
-DECODER_ACCURACY_COLUMNS = ("decoder", "epochs", "subject", "held_out_accuracy", "lda_accuracy", "online_accuracy",
+DECODER_ACCURACY_COLUMNS = ("decoder", "epochs", "subject", "held_out_accuracy", "held_out_balanced_accuracy", "lda_accuracy", "online_accuracy",
                             "online_balanced_accuracy", "online_runs")
+
+
+def rlihf_conditions(runs: list[Run]) -> list[str]:
+    """The RLIHF conditions present, by feedback weight."""
+    return [condition_name("rlihf", w) for w in sorted({r.w_hf for r in runs if r.reward == "rlihf"})]
+
+
+def table_conditions(runs: list[Run]) -> list[str]:
+    """The rows of the phase table: the baselines and every RLIHF weight present (the thesis's default if none)."""
+    return [*BASELINES, *(rlihf_conditions(runs) or [condition_name("rlihf", MAIN_W_HF)])]
+
+
+def phase_samples(runs: list[Run], condition: str, metric: str, phase: str, phases=PHASES,
+                  subjects: set | None = None) -> tuple[list[float], list[str | None]]:
+    """The phase values of a condition's runs (only those of ``subjects`` if given) and each run's subject,
+    the stratum of the bootstrap."""
+    values, strata = [], []
+    for r in runs:
+        if r.condition != condition or (subjects is not None and r.subject not in subjects):
+            continue
+        v = run_phase_values(r.rows, metric, phases)
+        if phase in v:
+            values.append(v[phase])
+            strata.append(r.subject)
+    return values, strata
 
 
 def feedback_sources(runs: list[Run]) -> list[tuple[str, str]]:
@@ -212,6 +242,7 @@ def decoder_accuracy_rows(runs: list[Run], metrics_of: dict[str, list[dict]]) ->
     for decoder, epochs in feedback_sources(runs):
         metrics = metrics_of[decoder]
         held_out = {m["subject"]: float(m["accuracy"]) for m in metrics if m["model"] == "eegnet"}
+        balanced = {m["subject"]: float(m["balanced_accuracy"]) for m in metrics if m["model"] == "eegnet" and "balanced_accuracy" in m}
         lda = {m["subject"]: float(m["accuracy"]) for m in metrics if m["model"] == "lda"}
         online: dict[str, list[dict]] = {}
         for r in runs:
@@ -226,9 +257,40 @@ def decoder_accuracy_rows(runs: list[Run], metrics_of: dict[str, list[dict]]) ->
 
         for subject in sorted(set(held_out) | set(online)):
             rows.append({"decoder": decoder, "epochs": epochs, "subject": subject, "held_out_accuracy": held_out.get(subject),
+                         "held_out_balanced_accuracy": balanced.get(subject),
                          "lda_accuracy": lda.get(subject), "online_accuracy": mean(subject, "online_accuracy"),
                          "online_balanced_accuracy": mean(subject, "online_balanced_accuracy"), "online_runs": len(online.get(subject, []))})
     return rows
+
+
+DECODER_SUCCESS_COLUMNS = ("condition", "subject", "seed", "policy", "held_out_balanced_accuracy", "late_success")
+
+
+def decoder_success_points(runs: list[Run], accuracy_rows: list[dict], phase: str = "Late", phases=PHASES) -> list[dict]:
+    """One row per RLIHF run: the held-out balanced accuracy of the fold that gave its feedback
+    (:func:`decoder_accuracy_rows`) beside the run's success in ``phase``; runs without either are left out."""
+    balanced = {(a["decoder"], a["epochs"], a["subject"]): a.get("held_out_balanced_accuracy") for a in accuracy_rows}
+    points = []
+    for r in runs:
+        if r.reward != "rlihf":
+            continue
+        accuracy = balanced.get((r.inputs.get("decoder"), r.inputs.get("epochs"), r.subject))
+        success = run_phase_values(r.rows, "success", phases).get(phase)
+        if accuracy is not None and success is not None:
+            points.append({"condition": r.condition, "subject": r.subject, "seed": r.seed, "policy": r.policy.key,
+                           "held_out_balanced_accuracy": accuracy, "late_success": success})
+    return sorted(points, key=lambda p: (p["condition"], p["subject"], p["seed"] or 0))
+
+
+def weight_comparison_subject(runs: list[Run]) -> str | None:
+    """The subject for the w_hf comparison: the one run at the most feedback weights (then with the most runs)."""
+    by_subject: dict[str, list[Run]] = {}
+    for r in runs:
+        if r.reward == "rlihf" and r.subject is not None:
+            by_subject.setdefault(r.subject, []).append(r)
+    if not by_subject:
+        return None
+    return min(by_subject, key=lambda s: (-len({r.w_hf for r in by_subject[s]}), -len(by_subject[s]), s))
 
 
 @dataclass(frozen=True)
@@ -236,31 +298,45 @@ class TableCell:
     mean: float
     std: float
     n: int
+    iqm: Estimate
+    """The interquartile mean with its stratified bootstrap interval (strata: the runs' subjects)."""
 
 
 def phase_table(runs: list[Run], conditions: list[str], phases=PHASES) -> dict[tuple[str, str, str], TableCell | None]:
-    """(phase, condition, metric) -> mean ± std over runs of the runs' phase values; None if missing."""
+    """(phase, condition, metric) -> mean ± std and IQM [95 % CI] over runs of the runs' phase values; None if missing."""
     table = {}
     for phase, _, _ in phases:
         for condition in conditions:
-            members = [r for r in runs if r.condition == condition]
             for metric, _ in TABLE_METRICS:
-                values = [v[phase] for v in (run_phase_values(r.rows, metric, phases) for r in members) if phase in v]
-                table[(phase, condition, metric)] = TableCell(*mean_std(values)) if values else None
+                values, strata = phase_samples(runs, condition, metric, phase, phases)
+                table[(phase, condition, metric)] = TableCell(*mean_std(values), iqm_interval(values, strata)) if values else None
     return table
+
+
+def improvement(runs: list[Run], x: str, y: str, metric: str, phase: str, phases=PHASES,
+                x_subjects: set | None = None, y_subjects: set | None = None) -> Improvement | None:
+    """P(a run of condition x does better than a run of y) on ``metric`` in ``phase`` ("better" as
+    :data:`HIGHER_IS_BETTER` says), each side resampled within its subjects and limited to the given
+    ones; None if a side has no run."""
+    xs, x_strata = phase_samples(runs, x, metric, phase, phases, x_subjects)
+    ys, y_strata = phase_samples(runs, y, metric, phase, phases, y_subjects)
+    sign = 1.0 if HIGHER_IS_BETTER[metric] else -1.0
+    return improvement_interval(sign * np.asarray(xs), sign * np.asarray(ys), x_strata, y_strata)
+
+
+def improvements(runs: list[Run], phases=PHASES) -> dict[tuple[str, str, str, str], Improvement | None]:
+    """(phase, metric, RLIHF condition, baseline) -> P(RLIHF better than the baseline), for every RLIHF weight present."""
+    return {(phase, metric, rlihf, other): improvement(runs, rlihf, other, metric, phase, phases)
+            for phase, _, _ in phases for metric, _ in TABLE_METRICS for rlihf in rlihf_conditions(runs) for other in BASELINES}
 
 
 def comparisons(runs: list[Run], against: list[str], rlihf: str, phases=PHASES, seed: int = 0) -> dict[tuple[str, str, str], Comparison | None]:
     """(phase, metric, other condition) -> RLIHF vs that condition on the runs' phase values; None if either side is missing."""
-
-    def values(condition: str, metric: str, phase: str) -> list[float]:
-        return [v[phase] for r in runs if r.condition == condition for v in [run_phase_values(r.rows, metric, phases)] if phase in v]
-
     result = {}
     for phase, _, _ in phases:
-        for metric, _ in (*TABLE_METRICS, ("return_unified", "unified return")):
-            ours = values(rlihf, metric, phase)
+        for metric, _ in TABLE_METRICS:
+            ours = phase_samples(runs, rlihf, metric, phase, phases)[0]
             for other in against:
-                theirs = values(other, metric, phase)
+                theirs = phase_samples(runs, other, metric, phase, phases)[0]
                 result[(phase, metric, other)] = compare(ours, theirs, seed) if ours and theirs else None
     return result
