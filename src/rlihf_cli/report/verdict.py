@@ -33,7 +33,6 @@ from rlihf_cli.report.thesis_numbers import BEST_W_HF, CLAIMS, THESIS_STEPS, THE
 REPRODUCED, NOT_REPRODUCED, UNDECIDED, TOO_FEW, MISSING = "reproduced", "not reproduced", "undecided", "too few runs", "missing"
 STATUSES = (REPRODUCED, NOT_REPRODUCED, UNDECIDED, TOO_FEW, MISSING)
 PHASE = "Late"
-SHORT = {"RL sparse": "sparse", "RL dense": "dense"}
 ALPHA = 0.05
 """The significance level of the rank correlation."""
 
