@@ -152,14 +152,16 @@ def test_rank_correlation_p_counts_every_pairing():
 
 
 def test_thesis_numbers_are_the_thesis_table():
-    """The Late row as the issue quotes it; the whole table against thesis.tex where RLIHF_THESIS_TEX names it."""
+    """The Late row as the issue quotes it; the whole table against thesis.tex where it can be found."""
     late = {(m, k): PHASE_TABLE[("Late", m, k)] for m in ("RL sparse", "RL dense", "RLIHF") for k in ("success", "path_efficiency", "path_deviation")}
     assert [late[(m, "success")] for m in ("RL sparse", "RL dense", "RLIHF")] == [(0.0, 0.0), (0.54, 0.45), (0.39, 0.39)]
     assert [late[(m, "path_efficiency")][0] for m in ("RL sparse", "RL dense", "RLIHF")] == [0.60, 0.74, 0.59]
     assert [late[(m, "path_deviation")][0] for m in ("RL sparse", "RL dense", "RLIHF")] == [0.52, 0.43, 0.45]
-    tex = Path(os.environ.get("RLIHF_THESIS_TEX", "thesis.tex"))
+    # the thesis lies in the shared folder beside the checkout (as in CI), or where RLIHF_THESIS_TEX says
+    beside = Path(__file__).resolve().parents[2] / "shared" / "seed" / "thesis.tex"
+    tex = Path(os.environ.get("RLIHF_THESIS_TEX", beside))
     if not tex.is_file():
-        pytest.skip("set RLIHF_THESIS_TEX to the thesis's .tex to check the whole table")
+        pytest.skip("no thesis.tex beside the checkout; set RLIHF_THESIS_TEX to check the whole table")
     body = tex.read_text().split("\\label{tab:table}")[0].split("\\begin{tabular}")[-1].split("\\bottomrule")[0]
     parsed = {}
     for block in body.split("\\midrule")[1:]:  # the header, then one block per phase; the phase is named on one of its rows
