@@ -388,6 +388,82 @@ def report(
     _emit_key(result.key)
 
 
+# -- the whole protocol -----------------------------------------------------------------------
+
+
+@app.command()
+def sweep(
+    preset: Annotated[Optional[str], typer.Option(help="Built-in protocol: thesis (the full protocol), lite (about a day on 2 cores) or smoke (minutes).")] = None,
+    protocol: Annotated[Optional[Path], typer.Option(help="Protocol TOML file (see README: decoder, conditions, subjects, seeds, budget, expert help, evaluation).")] = None,
+    epochs: Annotated[Optional[str], typer.Option("--epochs", help="EpochSet key or prefix the protocol runs on; default: the newest epoch set.")] = None,
+    address: Annotated[Optional[str], typer.Option(help="Ray cluster: auto, HOST:PORT or ray://HOST:PORT; default (and no RAY_ADDRESS): an embedded Ray on this machine, on 127.0.0.1 only.")] = None,
+    cpus_per_run: Annotated[int, typer.Option(help="CPUs per Ray task, and torch threads per run.")] = 1,
+    gpus_per_run: Annotated[float, typer.Option(help="GPUs per training run (a share such as 0.5 is allowed); 0: train on the CPU.")] = 0.0,
+    max_parallel: Annotated[Optional[int], typer.Option(help="Tasks running at once, at most; default: as many as the CPUs allow.")] = None,
+    dry_run: Annotated[bool, typer.Option(help="Only print the plan: every node, its key, cached or pending, and the CPU-hours pending.")] = False,
+    out: Annotated[Optional[Path], typer.Option(help="Directory that receives a copy of the report; default: report/<protocol name>.")] = None,
+    store: StoreOption = DEFAULT_ROOT,
+    quiet: QuietOption = False,
+) -> None:
+    """Run a whole protocol (decoder, training runs, evaluations, report) as Ray tasks; print the report's key."""
+    from rlihf_cli.artefacts import Report
+    from rlihf_cli.sweep import cluster, live
+    from rlihf_cli.sweep import protocol as protocols
+    from rlihf_cli.sweep.engine import Engine
+    from rlihf_cli.sweep.plan import make_plan, resolve_epochs
+
+    if (preset is None) == (protocol is None):
+        raise BadInput(f"give either --preset ({', '.join(protocols.PRESETS)}) or --protocol FILE.toml, not {'both' if preset else 'neither'}.")
+    chosen = protocols.load_preset(preset) if preset else protocols.load_file(protocol)
+    if cpus_per_run < 1:
+        raise BadInput(f"--cpus-per-run must be at least 1, not {cpus_per_run}.")
+    if gpus_per_run < 0:
+        raise BadInput(f"--gpus-per-run must be 0 or more, not {gpus_per_run:g}.")
+    if max_parallel is not None and max_parallel < 1:
+        raise BadInput(f"--max-parallel must be at least 1, not {max_parallel}.")
+    s = Store(store.resolve())
+    epoch_set = resolve_epochs(s, epochs)
+    plan = make_plan(chosen, s, epoch_set)
+    wide = Console(stderr=True, width=None if err.is_terminal else 220)
+    if dry_run:
+        wide.print(live.plan_table(plan))
+        if plan.unresolved:
+            wide.print(f"note: {plan.unresolved}.", markup=False, highlight=False)
+        return
+    if not quiet:
+        if not epochs:
+            err.print(f"using epoch set {epoch_set.key[:12]} (the newest; pass --epochs KEY for another)")
+        err.print(f"protocol {chosen.name}: {len(plan.nodes)} nodes, {len(plan.nodes) - len(plan.pending)} in the store, "
+                  f"{len(plan.pending)} to run (about {plan.pending_cpu_hours:.2f} CPU-h)", markup=False, highlight=False)
+    outcome = None
+    if plan.pending:
+        with cluster.connect(address, cpus_per_run, gpus_per_run) as ray_cluster:
+            if not quiet:
+                err.print(f"running on {ray_cluster.describe()}", markup=False, highlight=False)
+            engine = Engine(s, lambda: make_plan(chosen, s, epoch_set, plan.rates), live.make_view(s, err, quiet),
+                            cpus_per_run=cpus_per_run, gpus_per_run=gpus_per_run, max_parallel=max_parallel)
+            outcome = engine.run(plan)
+        plan = outcome.plan
+        problems = [(i, outcome.errors[i]) for i in outcome.failed + outcome.skipped]
+        if problems:
+            for node_id, message in problems:
+                err.print(f"{'failed' if node_id in outcome.failed else 'skipped'}: {node_id}: {message}", style="red", markup=False,
+                          highlight=False, soft_wrap=True)
+            err.print(f"{len(outcome.failed)} node(s) failed and {len(outcome.skipped)} could not run; the rest are in the store. "
+                      "Run the same command again to retry only what is missing.", style="red", markup=False, highlight=False)
+            raise typer.Exit(1)
+    report_node = plan.report
+    report = Report.load(s.artefact_dir(Report.kind, report_node.key))
+    destination = out or Path("report") / chosen.name
+    destination.mkdir(parents=True, exist_ok=True)
+    for name in report.files():
+        (destination / name).write_bytes((report.directory / name).read_bytes())
+    if not quiet:
+        err.print(f"report {report.key[:12]}" + (" (all nodes were in the store)" if outcome is None else "") + f" -> {destination / Report.HTML}",
+                  markup=False, highlight=False, soft_wrap=True)
+    _emit_key(report.key)
+
+
 # -- the artefact store -----------------------------------------------------------------------
 
 

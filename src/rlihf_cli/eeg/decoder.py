@@ -305,6 +305,11 @@ def write_csv(path: Path, rows: list[dict[str, Any]]) -> None:
         writer.writerows(rows)
 
 
+def identity(config: DecoderConfig, epochs_key: str) -> tuple[dict, dict[str, str]]:
+    """The config and inputs that name the Decoder artefact (``rlihf sweep`` plans with them too)."""
+    return asdict(config) | {"architecture": "EEGNet (Lawhern et al. 2018)"}, {"epochs": epochs_key}
+
+
 def run(config: DecoderConfig, epochs: EpochSet, store: Store, threads: int = 2, folds_parallel: int = 1, progress: Progress | None = None) -> Decoder:
     """Train every fold (or reuse the stored decoder) and store a Decoder artefact."""
     progress = progress or Silent()
@@ -349,8 +354,7 @@ def run(config: DecoderConfig, epochs: EpochSet, store: Store, threads: int = 2,
         return Decoder.summarise(metrics) | {"threads": threads, "folds_parallel": folds_parallel}
 
     directory, reused = store.produce(
-        Decoder.kind, Decoder.schema_version, asdict(config) | {"architecture": "EEGNet (Lawhern et al. 2018)"},
-        {"epochs": epochs.key}, build,
+        Decoder.kind, Decoder.schema_version, *identity(config, epochs.key), build,
         on_wait=lambda: progress.note("another process is training this decoder; waiting for it"),
     )
     return Decoder.load(directory, reused)

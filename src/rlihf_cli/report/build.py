@@ -173,14 +173,19 @@ def _write_html(path: Path, sections, staging: Path) -> None:
     path.write_text("\n".join(out))
 
 
+def identity(evaluation_keys: list[str]) -> tuple[dict, dict[str, str]]:
+    """The config and inputs that name the Report of these evaluations (``rlihf sweep`` plans with them too)."""
+    inputs = {f"evaluation_{i:03d}": k for i, k in enumerate(sorted(evaluation_keys))}
+    return {"phases": "thirds of the budget", "main_w_hf": MAIN_W_HF}, inputs
+
+
 def run(store: Store, evaluation_keys: list[str] | None = None, out: Path | None = None) -> Report:
     """Build (or reuse) the report for these evaluations and copy it to ``out``."""
     keys = sorted(e.key for e in find_evaluations(store, evaluation_keys))
     if not keys:
         raise BadInput(f"store '{store.root}' has no evaluations; run `rlihf evaluate` first.")
-    inputs = {f"evaluation_{i:03d}": k for i, k in enumerate(keys)}
-    directory, reused = store.produce(Report.kind, Report.schema_version, {"phases": "thirds of the budget", "main_w_hf": MAIN_W_HF},
-                                      inputs, lambda staging, work: build(store, keys, staging))
+    directory, reused = store.produce(Report.kind, Report.schema_version, *identity(keys),
+                                      lambda staging, work: build(store, keys, staging))
     report = Report.load(directory, reused)
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)

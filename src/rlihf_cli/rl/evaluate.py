@@ -134,6 +134,16 @@ def _evaluate(targets: list[tuple[int, str]], task: TaskConfig, config: Evaluati
     return Evaluation.summarise(rows)
 
 
+def policy_identity(config: EvaluationConfig, policy_key: str) -> tuple[dict, dict[str, str]]:
+    """The config and inputs that name a policy's Evaluation artefact (``rlihf sweep`` plans with them too)."""
+    return asdict(config), {"policy": policy_key}
+
+
+def reference_identity(config: EvaluationConfig, name: str, task: TaskConfig) -> tuple[dict, dict[str, str]]:
+    """The config and inputs that name a reference policy's Evaluation artefact."""
+    return asdict(config) | {"reference": name, "task": task.to_dict()}, {}
+
+
 def evaluate_policy(policy: Policy, store: Store, config: EvaluationConfig, progress: Progress | None = None,
                     jobs: int = 1) -> Evaluation:
     """Every checkpoint of a trained policy -> an Evaluation artefact (a cache hit if done before)."""
@@ -149,7 +159,7 @@ def evaluate_policy(policy: Policy, store: Store, config: EvaluationConfig, prog
             "seed": policy.config["seed"], "w_hf": policy.config.get("w_hf"),
         }
 
-    directory, reused = store.produce(Evaluation.kind, Evaluation.schema_version, asdict(config), {"policy": policy.key}, build)
+    directory, reused = store.produce(Evaluation.kind, Evaluation.schema_version, *policy_identity(config, policy.key), build)
     return Evaluation.load(directory, reused)
 
 
@@ -165,6 +175,5 @@ def evaluate_reference(name: str, store: Store, config: EvaluationConfig, task: 
     def build(staging: Path, work: Path) -> dict:
         return _evaluate([(0, name)], task, config, ObserverConfig(), progress, name, staging) | {"policy": name, "reward": name}
 
-    key_config = asdict(config) | {"reference": name, "task": task.to_dict()}
-    directory, reused = store.produce(Evaluation.kind, Evaluation.schema_version, key_config, {}, build)
+    directory, reused = store.produce(Evaluation.kind, Evaluation.schema_version, *reference_identity(config, name, task), build)
     return Evaluation.load(directory, reused)
