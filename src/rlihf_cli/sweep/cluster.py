@@ -12,7 +12,8 @@ from __future__ import annotations
 import logging
 import os
 import socket
-from contextlib import contextmanager
+import sys
+from contextlib import contextmanager, redirect_stdout
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterator
@@ -103,7 +104,9 @@ def connect(address: str | None, cpus_per_run: int, gpus_per_run: float, num_cpu
     else:
         _check_reachable(address)
         num_gpus, env = None, CLUSTER_ENV
-    with _environment(env):
+    # Ray's driver prints the cluster's error messages (a worker died, ...) to stdout, which
+    # carries only the report's key: they go to stderr with the rest of the human output.
+    with _environment(env), redirect_stdout(sys.stderr):
         import ray
 
         try:
@@ -114,7 +117,8 @@ def connect(address: str | None, cpus_per_run: int, gpus_per_run: float, num_cpu
                 ray.init(address=address, log_to_driver=False, logging_level=logging.WARNING)
         except (ConnectionError, TimeoutError) as error:
             ray.shutdown()
-            raise BadInput(f"--address {address}: no Ray cluster could be reached ({str(error).splitlines()[0]}).") from None
+            reason = str(error).splitlines()[0].split(". ")[0].rstrip(".")
+            raise BadInput(f"--address {address}: no Ray cluster could be reached ({reason}).") from None
         try:
             resources = ray.cluster_resources()
             cluster = Cluster(embedded, ray.get_runtime_context().gcs_address, float(resources.get("CPU", 0)), float(resources.get("GPU", 0)))
