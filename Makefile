@@ -16,18 +16,11 @@ DEMO_SUBJECTS ?= 1 2 3
 DEMO_ROLLOUTS ?= 2
 # The demo keeps its own store, so that its small-budget runs never mix with the protocol's in one report.
 DEMO_STORE ?= artifacts-demo
-# The thesis protocol (make reproduce): every subject, 5 seeds, three feedback weights.
-SUBJECTS ?= 1 2 3 4 5 6 7 8 9 10 11 12
-SEEDS ?= 0 1 2 3 4
-WEIGHTS ?= 0.1 0.4 0.7
-# The scripted expert's help, the same for every condition: without it no dense run placed the can
-# from the start pose in 150k steps (issue 5). EXPERT_HELP= runs the thesis's SAC alone.
-EXPERT_HELP ?= --expert-starts 0.5 --demos 20
-# Worker processes for the protocol's evaluation (one per core; the results do not depend on it).
-JOBS ?= $(shell nproc 2>/dev/null || echo 1)
+# Extra `rlihf sweep` options for make reproduce / reproduce-lite, e.g. SWEEP='--address auto' on a Ray cluster.
+SWEEP ?=
 export RLIHF_STORE := $(STORE)
 
-.PHONY: install test demo reproduce bench clean
+.PHONY: install test demo reproduce reproduce-lite bench clean
 
 install: $(STAMP)
 
@@ -55,23 +48,18 @@ demo: $(STAMP)
 	$(BIN)/rlihf report --out report/demo
 	@echo "report: $(CURDIR)/report/demo/report.html"
 
-# The thesis protocol: 12 subjects x 5 seeds, sparse, dense and RLIHF at three weights, 150k steps each.
-# Restartable: finished runs are cache hits in the store, an interrupted run resumes from its checkpoint.
+# The thesis protocol (rlihf sweep --preset thesis): 12 subjects x 5 seeds, sparse, dense and RLIHF at three
+# weights, 150k steps each, every checkpoint evaluated, the references and the report, as Ray tasks.
+# Restartable: finished nodes are cache hits in the store, an interrupted run resumes from its checkpoint.
 reproduce: $(STAMP)
 	$(BIN)/rlihf synth-eeg $(DATA)/synthetic
-	$(BIN)/rlihf preprocess $(DATA)/synthetic
-	$(BIN)/rlihf pretrain-decoder
-	for seed in $(SEEDS); do \
-	  $(BIN)/rlihf train --reward sparse --seed $$seed $(EXPERT_HELP) || exit 1; \
-	  $(BIN)/rlihf train --reward dense --seed $$seed $(EXPERT_HELP) || exit 1; \
-	  for s in $(SUBJECTS); do for w in $(WEIGHTS); do \
-	    $(BIN)/rlihf train --reward rlihf --subject $$s --seed $$seed --w-hf $$w $(EXPERT_HELP) || exit 1; \
-	  done; done; \
-	done
-	$(BIN)/rlihf evaluate --jobs $(JOBS)
-	$(BIN)/rlihf evaluate --policy expert --policy random
-	$(BIN)/rlihf report --out report/thesis
-	@echo "report: $(CURDIR)/report/thesis/report.html"
+	EPOCHS=$$($(BIN)/rlihf preprocess $(DATA)/synthetic) && $(BIN)/rlihf sweep --preset thesis --epochs $$EPOCHS --out report/thesis $(SWEEP)
+
+# The lite protocol: 3 subjects (best, median, worst decoder accuracy) x 3 seeds x sparse, dense, RLIHF 0.1 and 0.7
+# at the full budget; about a day on 2 cores.
+reproduce-lite: $(STAMP)
+	$(BIN)/rlihf synth-eeg $(DATA)/synthetic
+	EPOCHS=$$($(BIN)/rlihf preprocess $(DATA)/synthetic) && $(BIN)/rlihf sweep --preset lite --epochs $$EPOCHS --out report/lite $(SWEEP)
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_preprocess.py
@@ -79,6 +67,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_env.py
 	$(BIN)/python benchmarks/bench_train.py
 	$(BIN)/python benchmarks/bench_evaluate.py
+	$(BIN)/python benchmarks/bench_sweep.py
 
 clean:
 	rm -rf $(VENV) .pytest_cache build src/*.egg-info

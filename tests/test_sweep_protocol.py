@@ -251,3 +251,27 @@ def test_dry_run_before_the_decoder_says_the_subjects_wait_for_it(cli, cohort12)
     for node in plan.nodes:
         assert node.key is None or node.key[:12] in err
     assert not (store.root / "decoder").exists()
+
+
+def test_a_protocol_without_rlihf_needs_no_eeg(tmp_path):
+    text = MINIMAL.replace('[subjects]\nselect = "listed"\nids = ["1"]\n', "").replace('[[conditions]]\nreward = "rlihf"\nw_hf = [0.1]\n', "")
+    protocol = parse(text, "lab.toml")
+    store = Store(tmp_path / "empty")
+    assert plans.resolve_epochs(store, None, protocol) is None
+    plan = plans.make_plan(protocol, store, None)
+    assert [n.kind for n in plan.nodes] == ["policy", "evaluation", "report"] and all(n.key for n in plan.nodes)
+    with pytest.raises(BadInput, match="needs an epoch set"):
+        plans.make_plan(parse(MINIMAL, "lab.toml"), store, None)
+
+
+def test_a_worker_that_cannot_see_the_store_refuses_in_one_sentence(tmp_path):
+    from rlihf_cli.sweep.engine import PROBES, StoreNotShared, check_store_visible
+
+    (tmp_path / PROBES).mkdir()
+    (tmp_path / PROBES / "here").write_text("x")
+    check_store_visible(tmp_path, "here")
+    with pytest.raises(StoreNotShared) as caught:
+        check_store_visible(tmp_path, "driver-1234")
+    message = str(caught.value)
+    assert str(tmp_path) in message and "shared filesystem mounted at the same path on every node" in message
+    assert isinstance(caught.value, BadInput) and message.count(". ") == 0 and message.endswith(".")

@@ -422,7 +422,7 @@ def sweep(
     if max_parallel is not None and max_parallel < 1:
         raise BadInput(f"--max-parallel must be at least 1, not {max_parallel}.")
     s = Store(store.resolve())
-    epoch_set = resolve_epochs(s, epochs)
+    epoch_set = resolve_epochs(s, epochs, chosen)
     plan = make_plan(chosen, s, epoch_set)
     wide = Console(stderr=True, width=None if err.is_terminal else 220)
     if dry_run:
@@ -431,7 +431,7 @@ def sweep(
             wide.print(f"note: {plan.unresolved}.", markup=False, highlight=False)
         return
     if not quiet:
-        if not epochs:
+        if epoch_set and not epochs:
             err.print(f"using epoch set {epoch_set.key[:12]} (the newest; pass --epochs KEY for another)")
         err.print(f"protocol {chosen.name}: {len(plan.nodes)} nodes, {len(plan.nodes) - len(plan.pending)} in the store, "
                   f"{len(plan.pending)} to run (about {plan.pending_cpu_hours:.2f} CPU-h)", markup=False, highlight=False)

@@ -29,6 +29,9 @@ EMBEDDED_ENV = {
     "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0",
 }
 CLUSTER_ENV = {"RAY_USAGE_STATS_ENABLED": "0"}
+WORKER_ENV = {"RAY_ACCEL_ENV_VAR_OVERRIDE_ON_ZERO": "1"}
+"""For every task's worker: a task that asked for no GPU sees none (CUDA_VISIBLE_DEVICES empty), so
+that SB3 trains on the CPU there and on the GPU Ray assigned where --gpus-per-run asks for one."""
 
 
 @dataclass(frozen=True)
@@ -112,9 +115,9 @@ def connect(address: str | None, cpus_per_run: int, gpus_per_run: float, num_cpu
         try:
             if embedded:
                 ray.init(address="local", num_cpus=num_cpus, num_gpus=num_gpus, include_dashboard=False, _node_ip_address=LOOPBACK,
-                         log_to_driver=False, logging_level=logging.WARNING)
+                         log_to_driver=False, logging_level=logging.WARNING, runtime_env={"env_vars": WORKER_ENV})
             else:
-                ray.init(address=address, log_to_driver=False, logging_level=logging.WARNING)
+                ray.init(address=address, log_to_driver=False, logging_level=logging.WARNING, runtime_env={"env_vars": WORKER_ENV})
         except (ConnectionError, TimeoutError) as error:
             ray.shutdown()
             reason = str(error).splitlines()[0].split(". ")[0].rstrip(".")

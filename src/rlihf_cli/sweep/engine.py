@@ -18,6 +18,7 @@ import json
 import os
 import socket
 import time
+import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
@@ -41,9 +42,13 @@ class StoreNotShared(BadInput):
     """A worker cannot see the store: on a cluster it must lie on a filesystem every node mounts."""
 
 
-def check_store_visible(root: Path, epochs_key: str) -> None:
-    """Refuse to work on a store this worker does not see (every sweep's store holds its epoch set)."""
-    probe = root / EpochSet.kind / epochs_key / MANIFEST
+PROBES = ".sweep"
+"""Where the driver leaves a file for its workers to find: a worker that does not see it is not on the same store."""
+
+
+def check_store_visible(root: Path, probe_name: str) -> None:
+    """Refuse to work on a store this worker does not see."""
+    probe = root / PROBES / probe_name
     if not probe.is_file():
         raise StoreNotShared(
             f"the worker on {socket.gethostname()} cannot see the store {root} (no {probe.relative_to(root)} there): on a cluster "
@@ -117,10 +122,10 @@ def run_work(work: Work, store: Store, threads: int, progress) -> object:
     raise TypeError(f"no stage runs {type(work).__name__}")
 
 
-def execute(node_id: str, work: Work, store_root: str, epochs_key: str, threads: int, board) -> dict:
+def execute(node_id: str, work: Work, store_root: str, probe_name: str, threads: int, board) -> dict:
     """The body of every sweep task."""
     root = Path(store_root)
-    check_store_visible(root, epochs_key)
+    check_store_visible(root, probe_name)
     board.begin.remote(node_id, os.getpid(), socket.gethostname())
     progress = BoardProgress(board, node_id)
     artefact = run_work(work, Store(root), threads, progress)
@@ -190,7 +195,10 @@ class Engine:
         board = ray.remote(num_cpus=0)(Board).remote()
         outcome = Outcome(plan, {n.id: "cached" if n.cached else "waiting" for n in plan.nodes})
         states, in_flight = outcome.states, {}
-        root = str(self.store.root.resolve())
+        root = self.store.root.resolve()
+        probe = root / PROBES / f"{socket.gethostname()}-{os.getpid()}-{uuid.uuid4().hex[:8]}"
+        probe.parent.mkdir(parents=True, exist_ok=True)
+        probe.write_text("rlihf sweep: workers check that they see this file\n")
         self.view.begin(outcome)
         try:
             while True:
@@ -198,7 +206,7 @@ class Engine:
                 for node in self._ready(outcome):
                     if self.max_parallel and len(in_flight) >= self.max_parallel:
                         break
-                    ref = task.options(**self._options(node)).remote(node.id, node.work, root, plan.epochs, self.cpus_per_run, board)
+                    ref = task.options(**self._options(node)).remote(node.id, node.work, str(root), probe.name, self.cpus_per_run, board)
                     in_flight[ref] = node.id
                     states[node.id] = "queued"
                 if not in_flight:
@@ -216,6 +224,7 @@ class Engine:
             self._cancel(outcome, in_flight)
             raise
         finally:
+            probe.unlink(missing_ok=True)
             try:
                 self.view.update(outcome, *ray.get(board.snapshot.remote(), timeout=5))
             except Exception:  # the board may be gone with a cancelled sweep

@@ -271,7 +271,8 @@ def plan_table(plan):
     """The plan as a rich table: per node its kind, condition, key prefix, cached / pending and estimate."""
     from rich.table import Table
 
-    table = Table(title=f"sweep plan: protocol {plan.protocol.name} ({plan.protocol.source}), epoch set {plan.epochs[:12]}")
+    eeg = f", epoch set {plan.epochs[:12]}" if plan.epochs else ""
+    table = Table(title=f"sweep plan: protocol {plan.protocol.name} ({plan.protocol.source}){eeg}")
     for column in ("kind", "condition", "subject", "seed", "key", "state", "est. CPU-h"):
         table.add_column(column, justify="right" if column in ("seed", "est. CPU-h") else "left", no_wrap=True)
     for node in plan.nodes:

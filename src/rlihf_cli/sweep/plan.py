@@ -101,7 +101,8 @@ class Node:
 @dataclass
 class Plan:
     protocol: Protocol
-    epochs: str
+    epochs: str | None
+    """The epoch set's key; None for a protocol without RLIHF runs."""
     nodes: list[Node]
     unresolved: str | None = None
     """Why some nodes are placeholders (and what resolves them), or None."""
@@ -189,8 +190,10 @@ class Rates:
         return folds * config.max_epochs * total * (folds - 1) / folds / DEFAULT_DECODER_EPOCHS_PER_S
 
 
-def make_plan(protocol: Protocol, store: Store, epochs: EpochSet, rates: Rates | None = None) -> Plan:
+def make_plan(protocol: Protocol, store: Store, epochs: EpochSet | None, rates: Rates | None = None) -> Plan:
     """Every node of the protocol with its key and whether the store holds it already."""
+    if protocol.needs_decoder and epochs is None:
+        raise BadInput(f"protocol {protocol.source} has RLIHF conditions and needs an epoch set: run `rlihf preprocess` or pass --epochs KEY.")
     rates = rates or Rates.from_store(store, protocol)
     nodes: list[Node] = []
     unresolved = None
@@ -229,7 +232,7 @@ def make_plan(protocol: Protocol, store: Store, epochs: EpochSet, rates: Rates |
                 placeholder = condition.reward == "rlihf" and subject is None
                 config = protocol.train_config(condition, "placeholder" if placeholder else subject, seed)
                 key = work = None
-                inputs = {"epochs": epochs.key, "decoder": decoder_key} if condition.reward == "rlihf" else {}
+                inputs = {"epochs": epochs.key, "decoder": decoder_key} if condition.reward == "rlihf" and epochs else {}
                 if not placeholder:
                     key = artefact_key(Policy.kind, Policy.schema_version, config.as_key_config(), inputs)
                     work = TrainWork(config, inputs.get("epochs"), inputs.get("decoder"), protocol.feedback)
@@ -257,11 +260,13 @@ def make_plan(protocol: Protocol, store: Store, epochs: EpochSet, rates: Rates |
         report_key = artefact_key(Report.kind, Report.schema_version, *report_stage.identity(keys))
         report_work = ReportWork(tuple(sorted(keys)))
     add(Report.kind, "report", "report", report_key, tuple(n.id for n in evaluation_nodes), REPORT_CPU_S, report_work)
-    return Plan(protocol, epochs.key, nodes, unresolved, rates)
+    return Plan(protocol, epochs.key if epochs else None, nodes, unresolved, rates)
 
 
-def resolve_epochs(store: Store, key: str | None) -> EpochSet:
-    """The epoch set the sweep uses: ``--epochs KEY`` or the newest in the store."""
+def resolve_epochs(store: Store, key: str | None, protocol: Protocol) -> EpochSet | None:
+    """The epoch set the sweep uses: ``--epochs KEY`` or the newest in the store (none without RLIHF runs)."""
+    if not protocol.needs_decoder and key is None:
+        return None
     try:
         return EpochSet.resolve(store, key)
     except BadInput as error:
