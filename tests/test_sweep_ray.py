@@ -17,6 +17,7 @@ import socket
 import subprocess
 import sys
 import time
+from datetime import datetime
 from pathlib import Path
 
 import pytest
@@ -287,7 +288,7 @@ def test_a_failing_run_is_reported_the_rest_complete_and_a_rerun_runs_only_it(sm
     weights = fold.read_bytes()
     fold.write_bytes(b"subject 02's decoder, made unusable on purpose")
 
-    first = sweep("--protocol", protocol, "--store", root, "--out", tmp_path / "report")
+    first = sweep("--protocol", protocol, "--store", root, "--out", tmp_path / "report", "--max-parallel", "1")
     assert first.returncode == 1, first.stderr
     assert re.search(r"failed: policy rlihf w_hf=0\.1 subject 02 seed 0: \w+", first.stderr), first.stderr
     assert "skipped: evaluation of policy rlihf w_hf=0.1 subject 02 seed 0" in first.stderr
@@ -296,6 +297,9 @@ def test_a_failing_run_is_reported_the_rest_complete_and_a_rerun_runs_only_it(sm
     assert [m["config"]["subject"] for m in done.manifests("policy")] == ["01"]
     assert sorted(m["summary"]["reward"] for m in done.manifests("evaluation")) == ["random", "rlihf"]
     assert not (root / "report").exists()
+    built = sorted((datetime.fromisoformat(m["created_at"]).timestamp() - m["wall_time_s"], datetime.fromisoformat(m["created_at"]).timestamp())
+                   for m in done.manifests() if m["kind"] in ("policy", "evaluation"))
+    assert all(start >= end_before for (_, end_before), (start, _) in zip(built, built[1:])), built  # --max-parallel 1: one at a time
 
     fold.write_bytes(weights)
     code, out, err = cli("sweep", "--protocol", protocol, "--store", root, "--dry-run")

@@ -435,6 +435,8 @@ def sweep(
             err.print(f"using epoch set {epoch_set.key[:12]} (the newest; pass --epochs KEY for another)")
         err.print(f"protocol {chosen.name}: {len(plan.nodes)} nodes, {len(plan.nodes) - len(plan.pending)} in the store, "
                   f"{len(plan.pending)} to run (about {plan.pending_cpu_hours:.2f} CPU-h)", markup=False, highlight=False)
+        if plan.unresolved:
+            err.print(f"note: {plan.unresolved}.", markup=False, highlight=False, soft_wrap=True)
     outcome = None
     if plan.pending:
         with cluster.connect(address, cpus_per_run, gpus_per_run) as ray_cluster:

@@ -9,6 +9,7 @@ the user started (``ray start --head``), whose network settings are the user's.
 
 from __future__ import annotations
 
+import ipaddress
 import logging
 import os
 import socket
@@ -86,6 +87,16 @@ def _check_reachable(address: str) -> None:
         raise BadInput(f"--address {address}: nothing answers at {host}:{port} ({error.strerror or error}).") from None
 
 
+def _is_loopback(address: str) -> bool:
+    host = address.removeprefix("ray://").rpartition(":")[0].strip("[]")
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
 def _local_gpus(gpus_per_run: float) -> int:
     if gpus_per_run <= 0:
         return 0
@@ -106,7 +117,8 @@ def connect(address: str | None, cpus_per_run: int, gpus_per_run: float, num_cpu
         env = EMBEDDED_ENV | {"PYTHONPATH": _package_path()}
     else:
         _check_reachable(address)
-        num_gpus, env = None, CLUSTER_ENV
+        # a loopback address names a Ray on this machine: keep Ray from rewriting it to the outward one
+        num_gpus, env = None, EMBEDDED_ENV if _is_loopback(address) else CLUSTER_ENV
     # Ray's driver prints the cluster's error messages (a worker died, ...) to stdout, which
     # carries only the report's key: they go to stderr with the rest of the human output.
     with _environment(env), redirect_stdout(sys.stderr):
@@ -124,7 +136,11 @@ def connect(address: str | None, cpus_per_run: int, gpus_per_run: float, num_cpu
             raise BadInput(f"--address {address}: no Ray cluster could be reached ({reason}).") from None
         try:
             resources = ray.cluster_resources()
-            cluster = Cluster(embedded, ray.get_runtime_context().gcs_address, float(resources.get("CPU", 0)), float(resources.get("GPU", 0)))
+            try:
+                gcs = ray.get_runtime_context().gcs_address
+            except Exception:  # Ray Client does not tell
+                gcs = address
+            cluster = Cluster(embedded, gcs, float(resources.get("CPU", 0)), float(resources.get("GPU", 0)))
             if embedded and cluster.address.rpartition(":")[0] != LOOPBACK:
                 raise RuntimeError(f"the embedded Ray listens on {cluster.address}, not on {LOOPBACK}; was ray imported before rlihf set it up?")
             if cpus_per_run > cluster.cpus:

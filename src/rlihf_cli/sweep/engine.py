@@ -192,7 +192,7 @@ class Engine:
         import ray
 
         task = ray.remote(execute)
-        board = ray.remote(num_cpus=0)(Board).remote()
+        board = ray.remote(num_cpus=0, max_restarts=-1)(Board).remote()
         outcome = Outcome(plan, {n.id: "cached" if n.cached else "waiting" for n in plan.nodes})
         states, in_flight = outcome.states, {}
         root = self.store.root.resolve()
@@ -216,7 +216,7 @@ class Engine:
                     self._collect(outcome, in_flight.pop(ref), ref)
                 if any(states[n.id] == "done" and n.kind == Decoder.kind for n in outcome.plan.nodes) and outcome.plan.unresolved:
                     self._replan(outcome)
-                self.view.update(outcome, *ray.get(board.snapshot.remote()))
+                self.view.update(outcome, *self._snapshot(board))
         except KeyboardInterrupt:
             self._cancel(outcome, in_flight)
             raise
@@ -225,12 +225,18 @@ class Engine:
             raise
         finally:
             probe.unlink(missing_ok=True)
-            try:
-                self.view.update(outcome, *ray.get(board.snapshot.remote(), timeout=5))
-            except Exception:  # the board may be gone with a cancelled sweep
-                pass
+            self.view.update(outcome, *self._snapshot(board))
             self.view.end(outcome)
         return outcome
+
+    def _snapshot(self, board) -> tuple[dict, list]:
+        """The workers' progress; empty if the board is being restarted (progress is only shown, never needed)."""
+        import ray
+
+        try:
+            return ray.get(board.snapshot.remote(), timeout=10)
+        except (ray.exceptions.RayError, TimeoutError):
+            return {}, []
 
     def _ready(self, outcome: Outcome) -> list[Node]:
         states = outcome.states
