@@ -217,10 +217,7 @@ class Engine:
                 if any(states[n.id] == "done" and n.kind == Decoder.kind for n in outcome.plan.nodes) and outcome.plan.unresolved:
                     self._replan(outcome)
                 self.view.update(outcome, *self._snapshot(board))
-        except KeyboardInterrupt:
-            self._cancel(outcome, in_flight)
-            raise
-        except StoreNotShared:
+        except (KeyboardInterrupt, StoreNotShared):
             self._cancel(outcome, in_flight)
             raise
         finally:

@@ -2,7 +2,7 @@
 
 decoder -> training runs -> one evaluation per policy (and the reference policies) -> report.
 Every key is computed with the stages' own config code (``TrainConfig.as_key_config``,
-``decoder.identity``, ``evaluate.policy_identity`` / ``reference_identity``,
+``decoder_config.identity``, ``evaluate.policy_identity`` / ``reference_identity``,
 ``report.build.identity``) and the store's ``artefact_key``, so a node whose artefact is in the
 store is cached and is not run again. When the subjects are chosen by decoder accuracy and the
 decoder is not in the store yet, the RLIHF runs (and what follows them) are placeholders
@@ -18,8 +18,8 @@ from dataclasses import dataclass, field
 from typing import Union
 
 from rlihf_cli.artefacts import Decoder, EpochSet, Evaluation, Policy, Report, match_subject
-from rlihf_cli.eeg import decoder as decoder_stage
-from rlihf_cli.eeg.decoder import DecoderConfig
+from rlihf_cli.eeg import decoder_config as decoder_stage
+from rlihf_cli.eeg.decoder_config import DecoderConfig
 from rlihf_cli.errors import BadInput
 from rlihf_cli.report import build as report_stage
 from rlihf_cli.rl import evaluate as evaluate_stage

@@ -56,7 +56,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from rlihf_cli.eeg.decoder import DecoderConfig
+from rlihf_cli.eeg.decoder_config import DecoderConfig
 from rlihf_cli.errors import BadInput
 from rlihf_cli.rl.evaluate import REFERENCE_POLICIES, EvaluationConfig
 from rlihf_cli.rl.feedback import FEEDBACK_MODES, SCHEDULES
