@@ -25,6 +25,8 @@ import pytest
 from rlihf_cli.artefacts import Decoder, Policy
 from rlihf_cli.store import Store
 
+pytestmark = pytest.mark.ray
+
 SMOKE_TRAIN = ("--steps", "300", "--eval-every", "150", "--horizon", "100", "--learning-starts", "50", "--batch-size", "32",
                "--net-arch", "32,32", "--threads", "1")
 """The smoke preset's runs, spelled as `rlihf train` options."""
@@ -312,3 +314,30 @@ def test_a_failing_run_is_reported_the_rest_complete_and_a_rerun_runs_only_it(sm
     new = {m["key"]: m["kind"] for m in done.manifests() if m["key"] not in before}
     assert sorted(new.values()) == ["evaluation", "policy", "report"] and second.stdout.strip() in new
     assert "subject 01" not in second.stderr.split("running on")[-1]  # nothing of subject 01 ran again
+
+
+def test_ctrl_c_cancels_the_tasks_keeps_what_finished_and_stops_ray(smoke, tmp_path):
+    assert smoke["result"].returncode == 0, smoke["result"].stderr
+    root = copy_inputs(smoke["root"], tmp_path / "store")
+    proc = start_sweep("--preset", "smoke", "--store", root, "--out", tmp_path / "report")
+    seen, deadline = set(), time.monotonic() + 300
+    try:
+        while proc.poll() is None and time.monotonic() < deadline:
+            seen |= descendants(proc.pid)
+            if (root / ".work").is_dir() and list((root / ".work").glob("*/state.json")):
+                break  # a training run is past its first checkpoint
+            time.sleep(0.05)
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, err
+    assert "cancelled" in err and out == ""
+    interrupted = [p.parent.name for p in (root / ".work").glob("*/state.json")]
+    assert interrupted and not any((root / "policy" / key).exists() for key in interrupted)  # unfinished: only its checkpoint
+    staging = root / ".staging"
+    assert not staging.exists() or not list(staging.iterdir())
+    assert Store(root).verify(Store(root).manifests("decoder")[0]) == []
+    time.sleep(1.0)
+    assert len(seen) >= 4 and not [p for p in seen if running(p)]
