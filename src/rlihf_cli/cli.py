@@ -393,7 +393,7 @@ def report(
 
 @app.command()
 def sweep(
-    preset: Annotated[Optional[str], typer.Option(help="Built-in protocol: thesis (the full protocol), lite (about a day on 2 cores) or smoke (minutes).")] = None,
+    preset: Annotated[Optional[str], typer.Option(help="Built-in protocol: thesis (the full protocol), lite (3 subjects x 3 seeds x 4 conditions, full budget) or smoke (a tiny check).")] = None,
     protocol: Annotated[Optional[Path], typer.Option(help="Protocol TOML file (see README: decoder, conditions, subjects, seeds, budget, expert help, evaluation).")] = None,
     epochs: Annotated[Optional[str], typer.Option("--epochs", help="EpochSet key or prefix the protocol runs on; default: the newest epoch set.")] = None,
     address: Annotated[Optional[str], typer.Option(help="Ray cluster: auto, HOST:PORT or ray://HOST:PORT; default (and no RAY_ADDRESS): an embedded Ray on this machine, on 127.0.0.1 only.")] = None,
