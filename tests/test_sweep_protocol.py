@@ -275,3 +275,35 @@ def test_a_worker_that_cannot_see_the_store_refuses_in_one_sentence(tmp_path):
     message = str(caught.value)
     assert str(tmp_path) in message and "shared filesystem mounted at the same path on every node" in message
     assert isinstance(caught.value, BadInput) and message.count(". ") == 0 and message.endswith(".")
+
+
+def test_progress_rows_fold_each_evaluation_into_its_run_and_count_the_cpu_hours_left(tmp_path):
+    import io
+
+    from rich.console import Console
+
+    from rlihf_cli.sweep.engine import Outcome
+    from rlihf_cli.sweep.live import LogLines
+
+    text = MINIMAL.replace('[subjects]\nselect = "listed"\nids = ["1"]\n', "").replace('reward = "rlihf"\nw_hf = [0.1]', 'reward = "dense"')
+    plan = plans.make_plan(parse(text, "lab.toml"), Store(tmp_path), None)
+    sparse, sparse_eval, dense, dense_eval, report = plan.nodes
+    outcome = Outcome(plan, {sparse.id: "done", sparse_eval.id: "queued", dense.id: "queued", dense_eval.id: "waiting", report.id: "waiting"})
+    outcome.results[sparse.id] = {"key": sparse.key, "summary": {}}
+    board = {sparse_eval.id: {"attempt": 1, "done": 50.0, "total": 200.0, "unit": "steps", "started_at": 100.0, "done_at_start": 0.0, "at": 110.0},
+             dense.id: {"attempt": 2, "done": 150.0, "total": 200.0, "unit": "steps", "started_at": 100.0, "done_at_start": 100.0, "at": 105.0}}
+    lines = io.StringIO()
+    view = LogLines(Store(tmp_path), Console(file=lines, width=200), clock=lambda: 0.0)
+    view.update(outcome, board, [(dense.id, "start", "attempt 2, pid 7 on node-b"), (dense.id, "note", "resuming from the checkpoint at step 100")])
+    rows = {row.node.id: row for row in view.status.rows(outcome)}
+    assert set(rows) == {sparse.id, dense.id, report.id}  # evaluations fold into their runs
+    assert (rows[sparse.id].state, rows[sparse.id].step, rows[sparse.id].rate, rows[sparse.id].eta) == ("evaluating", "eval 50/200", "5.0", "0:00:30")
+    assert (rows[dense.id].state, rows[dense.id].step, rows[dense.id].rate, rows[dense.id].eta) == ("retrying", "150/200", "10.0", "0:00:05")
+    total, left = view.status.cpu_hours(outcome)
+    assert total * 3600 == pytest.approx(sum(n.cpu_s for n in plan.nodes))  # nothing cached, failed or skipped
+    assert left * 3600 == pytest.approx(sparse_eval.cpu_s * 0.75 + dense.cpu_s * 0.25 + dense_eval.cpu_s + report.cpu_s)
+    printed = lines.getvalue()
+    assert "retried after its worker was lost (attempt 2, pid 7 on node-b)" in printed
+    assert "resuming from the checkpoint at step 100" in printed
+    assert "run sparse seed 0: evaluating, eval 50/200 steps, 5.0 steps/s, eta 0:00:30" in printed
+    assert printed.count("sweep: 1 done, 1 running, 1 retrying, 2 waiting") == 1
