@@ -85,7 +85,11 @@ def ray_overheads(rounds: int = 20) -> dict:
 
         @ray.remote(num_cpus=1)
         def import_stage():
-            from rlihf_cli.rl import train  # noqa: F401  torch, SB3, robosuite, MuJoCo
+            import robosuite  # noqa: F401  what a training task imports before its first step
+            import stable_baselines3  # noqa: F401
+            import torch  # noqa: F401
+
+            from rlihf_cli.rl import train  # noqa: F401
 
         tick = time.perf_counter()
         ray.get(import_stage.remote())
