@@ -17,9 +17,11 @@ from __future__ import annotations
 
 import argparse
 import statistics
+import os
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -43,6 +45,64 @@ reward = "dense"
 [evaluation]
 rollouts = 1
 """
+
+
+class OtherLoad:
+    """Cores that processes outside this benchmark kept busy during a phase (this machine is shared).
+
+    All CPU time from /proc/stat, less what this process and its descendants used (sampled
+    from /proc/PID/stat every half second, so that Ray's workers count as ours too).
+    """
+
+    def __init__(self):
+        self.ours: dict[int, float] = {}
+        self.stop = threading.Event()
+
+    @staticmethod
+    def busy_s() -> float:
+        user, nice, system, idle, iowait, irq, softirq = map(int, Path("/proc/stat").read_text().split()[1:8])
+        return (user + nice + system + irq + softirq) / os.sysconf("SC_CLK_TCK")
+
+    def sample(self) -> None:
+        """Record the CPU seconds of this process and of every descendant (each one's highest reading)."""
+        tick = os.sysconf("SC_CLK_TCK")
+        children: dict[int, list[int]] = {}
+        cpu: dict[int, float] = {}
+        for entry in Path("/proc").iterdir():
+            if entry.name.isdigit():
+                try:
+                    fields = (entry / "stat").read_text().rsplit(")", 1)[1].split()
+                except OSError:
+                    continue
+                children.setdefault(int(fields[1]), []).append(int(entry.name))
+                cpu[int(entry.name)] = (int(fields[11]) + int(fields[12])) / tick  # utime + stime
+        family, todo = set(), [os.getpid()]
+        while todo:
+            pid = todo.pop()
+            family.add(pid)
+            todo += [c for c in children.get(pid, []) if c not in family]
+        for pid in family:
+            self.ours[pid] = max(self.ours.get(pid, 0.0), cpu.get(pid, 0.0))
+
+    def __enter__(self) -> "OtherLoad":
+        self.ours = {}
+        self.sample()
+        self.start_ours, self.start_busy, self.started = sum(self.ours.values()), self.busy_s(), time.perf_counter()
+        self.thread = threading.Thread(target=self._loop, daemon=True)
+        self.thread.start()
+        return self
+
+    def _loop(self) -> None:
+        while not self.stop.wait(0.5):
+            self.sample()
+
+    def __exit__(self, *exc) -> None:
+        self.stop.set()
+        self.thread.join()
+        self.sample()
+        elapsed = time.perf_counter() - self.started
+        ours = sum(self.ours.values()) - self.start_ours
+        self.cores = max(0.0, (self.busy_s() - self.start_busy - ours) / elapsed)
 
 
 def rlihf(*args: str) -> str:
@@ -117,10 +177,12 @@ def main() -> None:
         overheads = ray_overheads()
         print(f"Ray: start {overheads['start_s']:.1f} s, stop {overheads['stop_s']:.1f} s, empty task {overheads['empty_task_ms']:.1f} ms, "
               f"fresh worker's first task {overheads['fresh_worker_first_task_s']:.1f} s", file=sys.stderr)
-        sequential = one_after_another(tmp / "cli", args.steps)
-        print(f"one after another through the CLI: {sequential:.1f} s", file=sys.stderr)
-        swept = through_the_sweep(tmp / "sweep", protocol)
-        print(f"through the sweep on 2 workers: {swept:.1f} s", file=sys.stderr)
+        with OtherLoad() as cli_load:
+            sequential = one_after_another(tmp / "cli", args.steps)
+        print(f"one after another through the CLI: {sequential:.1f} s (other processes kept {cli_load.cores:.2f} cores busy)", file=sys.stderr)
+        with OtherLoad() as sweep_load:
+            swept = through_the_sweep(tmp / "sweep", protocol)
+        print(f"through the sweep on 2 workers: {swept:.1f} s (other processes kept {sweep_load.cores:.2f} cores busy)", file=sys.stderr)
         keys = [{m["key"] for m in Store(tmp / side).manifests()} for side in ("cli", "sweep")]
         if keys[0] != keys[1]:
             raise SystemExit("the sweep and the CLI made different artefacts")
@@ -129,6 +191,7 @@ def main() -> None:
         "runs": 4, "steps_per_run": args.steps, "threads": 1, "workers": 2,
         "cli_one_after_another_s": round(sequential, 1), "sweep_s": round(swept, 1), "speed_up": round(sequential / swept, 2),
         "same_keys": True, "sweep_train_wall_s": train_s, "ray": {k: round(v, 3) for k, v in overheads.items()},
+        "other_processes_cores": {"cli": round(cli_load.cores, 2), "sweep": round(sweep_load.cores, 2), "of": os.cpu_count()},
     }
     out = result_files.save("sweep", result)
     print(f"speed-up {result['speed_up']:.2f}x (target >= 1.8) with the same {len(keys[0])} artefacts -> {out}", file=sys.stderr)
