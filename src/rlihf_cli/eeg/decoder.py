@@ -26,7 +26,7 @@ import torch
 from torch import nn
 
 from rlihf_cli.artefacts import Decoder, EpochSet, match_subject
-from rlihf_cli.eeg.decoder_config import DecoderConfig
+from rlihf_cli.eeg.decoder_config import DecoderConfig, identity
 from rlihf_cli.eeg.eegnet import EEGNet, EEGNetShape
 from rlihf_cli.eeg.lda import fit_lda, lda_channels, window_means
 from rlihf_cli.eeg.metrics import classification_metrics
@@ -277,8 +277,7 @@ def run(config: DecoderConfig, epochs: EpochSet, store: Store, threads: int = 2,
         return Decoder.summarise(metrics) | {"threads": threads, "folds_parallel": folds_parallel}
 
     directory, reused = store.produce(
-        Decoder.kind, Decoder.schema_version, asdict(config) | {"architecture": "EEGNet (Lawhern et al. 2018)"},
-        {"epochs": epochs.key}, build,
+        Decoder.kind, Decoder.schema_version, *identity(config, epochs.key), build,
         on_wait=lambda: progress.note("another process is training this decoder; waiting for it"),
     )
     return Decoder.load(directory, reused)

@@ -1,8 +1,12 @@
-"""The options of ``rlihf pretrain-decoder`` (kept apart from the stage so that the CLI reads its defaults without torch)."""
+"""The pretrain-decoder stage's settings and the identity of its artefact, apart from torch.
+
+Kept out of ``decoder.py`` so that reading a protocol or planning a sweep (which compute the
+decoder's key) does not import torch and scikit-learn.
+"""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from typing import TYPE_CHECKING
 
 from rlihf_cli.errors import BadInput
@@ -61,3 +65,8 @@ class DecoderConfig:
             separable_length=self.separable_length,
             dropout=self.dropout,
         )
+
+
+def identity(config: DecoderConfig, epochs_key: str) -> tuple[dict, dict[str, str]]:
+    """The config and inputs that name the Decoder artefact (``rlihf sweep`` plans with them too)."""
+    return asdict(config) | {"architecture": "EEGNet (Lawhern et al. 2018)"}, {"epochs": epochs_key}
