@@ -251,7 +251,11 @@ def train(
     w_hf_end: Annotated[Optional[float], typer.Option(help="Final weight of the linear schedule.")] = None,
     decoder: Annotated[Optional[str], typer.Option("--decoder", help="Decoder key or prefix; default: the newest decoder.")] = None,
     epochs: Annotated[Optional[str], typer.Option("--epochs", help="EpochSet key or prefix whose epochs are replayed; default: the decoder's own.")] = None,
-    feedback: Annotated[str, typer.Option(help="streaming (ring buffer and decoder every step) or lookup (precomputed; identical rewards).")] = "streaming",
+    feedback: Annotated[str, typer.Option(help="streaming (ring buffer and decoder every step), lookup (precomputed; identical rewards) or lsl (live EEG over Lab Streaming Layer).")] = "streaming",
+    eeg_stream: Annotated[Optional[str], typer.Option(help="--feedback lsl: name of the LSL EEG stream (the amplifier's app, or rlihf play-eeg).")] = None,
+    marker_stream: Annotated[str, typer.Option(help="--feedback lsl: name of the marker stream the trainer publishes.")] = "rlihf-events",
+    feedback_interval: Annotated[float, typer.Option(help="--feedback lsl: seconds of robot motion per feedback event (one EEG epoch, one decoded reward).")] = 2.0,
+    stream_timeout: Annotated[float, typer.Option(help="--feedback lsl: seconds to wait for the EEG stream; a stream silent this long stops the run.")] = 10.0,
     action: Annotated[str, typer.Option(help="Arm control: position (4-dim action) or pose (7-dim).")] = "position",
     horizon: Annotated[int, typer.Option(help="Control steps per episode.")] = 1000,
     shaping: Annotated[Optional[list[str]], typer.Option("--shaping", help="Dense shaping setting NAME=VALUE, repeatable (dense only), e.g. reach_weight=0.1; see README.")] = None,
@@ -279,6 +283,8 @@ def train(
     from rlihf_cli.sim.rewards import RewardConfig, with_shaping
     from rlihf_cli.sim.scene import ACTION_MODES, SceneConfig
 
+    if feedback != "lsl" and (eeg_stream or marker_stream != "rlihf-events"):
+        raise BadInput("--eeg-stream and --marker-stream name the live EEG streams and need --feedback lsl.")
     if shaping and reward != "dense":
         raise BadInput(f"--shaping sets the dense reward's shaping and does not apply to --reward {reward}.")
     try:
@@ -303,6 +309,18 @@ def train(
         w_hf_end=w_hf_end, sac=sac, task=TaskConfig(scene=SceneConfig(action=action, horizon=horizon), rewards=rewards),
     )
     config.check()
+    live = None
+    if feedback == "lsl":
+        from rlihf_cli.live.feedback import LiveSettings
+        from rlihf_cli.live.lslconfig import configure
+
+        if reward != "rlihf":
+            raise BadInput(f"--feedback lsl gives the rlihf reward its EEG; it does not apply to --reward {reward}.")
+        live = LiveSettings(eeg_stream, marker_stream, feedback_interval, stream_timeout)
+        live.check()
+        lsl_config = configure()
+        if not lsl_config.loopback and not quiet:
+            err.print(f"LSL runs under {lsl_config.path} (LSLAPICFG), not rlihf's loopback-only config", markup=False, highlight=False)
     s = Store(store)
     decoder_artefact = epoch_set = None
     if reward == "rlihf":
@@ -311,7 +329,8 @@ def train(
         if not quiet and not decoder:
             err.print(f"using decoder {decoder_artefact.key[:12]} (the newest; pass --decoder KEY for another) and its epoch set {epoch_set.key[:12]}")
     with _progress(quiet, "steps") as progress:
-        policy = stage.run(config, s, epoch_set, decoder_artefact, threads=threads, feedback_mode=feedback, tensorboard=tensorboard, progress=progress)
+        policy = stage.run(config, s, epoch_set, decoder_artefact, threads=threads, feedback_mode=feedback, live=live,
+                           tensorboard=tensorboard, progress=progress)
     if not quiet:
         summary = policy.summary
         table = Table(title=f"policy {policy.key[:12]}" + (" (reused)" if policy.reused else ""))
@@ -321,6 +340,40 @@ def train(
             table.add_row(name.replace("_", " "), str(summary.get(name)))
         err.print(table)
     _emit_key(policy.key)
+
+
+@app.command("play-eeg")
+def play_eeg(
+    epochs: Annotated[Optional[str], typer.Option("--epochs", help="EpochSet key or prefix whose epochs the subject plays; default: the newest epoch set.")] = None,
+    subject: Annotated[str, typer.Option(help="Whose recorded epochs are played, e.g. 5.")] = "1",
+    stream_name: Annotated[str, typer.Option(help="Name of the LSL EEG stream to publish.")] = "rlihf-eeg",
+    marker_stream: Annotated[str, typer.Option(help="Name of the trainer's marker stream to listen to.")] = "rlihf-events",
+    sfreq: Annotated[Optional[float], typer.Option(help="Stream sampling rate in Hz (epochs are resampled to it); default: the epoch set's.")] = None,
+    seed: Annotated[int, typer.Option(help="Seed of the epoch draws and the synthetic background.")] = 0,
+    duration: Annotated[Optional[float], typer.Option(help="Stop after this many seconds; default: run until Ctrl-C.")] = None,
+    drop_channel: Annotated[Optional[list[str]], typer.Option("--drop-channel", help="Leave this channel out of the stream, repeatable (to try a montage that lacks it).")] = None,
+    log: Annotated[Optional[Path], typer.Option(help="Append one JSON line per marker (the epoch played, when) to this file.")] = None,
+    record: Annotated[Optional[Path], typer.Option(help="Save every sample streamed (µV) with its timestamp to this .npz file on exit.")] = None,
+    store: StoreOption = DEFAULT_ROOT,
+    quiet: QuietOption = False,
+) -> None:
+    """A simulated subject: stream EEG over LSL and answer each trainer marker with a recorded epoch of its class."""
+    from rlihf_cli.artefacts import EpochSet
+    from rlihf_cli.live.lslconfig import configure
+    from rlihf_cli.live.player import PlayerConfig, play
+
+    if duration is not None and duration <= 0:
+        raise BadInput(f"--duration must be a positive number of seconds, not {duration:g}.")
+    lsl_config = configure()
+    epoch_set = EpochSet.resolve(Store(store), epochs)
+    say = (lambda text: None) if quiet else (lambda text: err.print(text, markup=False, highlight=False))
+    if not lsl_config.loopback:
+        say(f"LSL runs under {lsl_config.path} (LSLAPICFG), not rlihf's loopback-only config")
+    config = PlayerConfig(stream_name=stream_name, marker_stream=marker_stream, sfreq=sfreq, seed=seed, duration_s=duration,
+                          drop_channels=tuple(drop_channel or ()), log=log, record=record)
+    stats = play(epoch_set, subject, config, note=say)
+    say(f"played {stats.played[1]} error and {stats.played[0]} correct epochs for {stats.markers} markers "
+        f"({stats.late} late, {stats.unlabelled} without a label), {stats.samples} samples")
 
 
 @app.command()

@@ -27,6 +27,7 @@ SOURCE_ROOT = Path(__file__).resolve().parent  # the installed rlihf_cli package
 
 _SCENE = ("sim.env", "sim.geometry", "sim.metrics", "sim.path", "sim.rewards", "sim.robosuite_quiet", "sim.scene")
 _SIM = (*_SCENE, "sim.expert", "sim.observer")
+_LIVE = ("live.buffer", "live.feedback", "live.lslconfig", "live.markers", "live.online", "live.path", "live.reward")
 _ROBOT = ("torch", "stable-baselines3", "gymnasium", "mujoco", "robosuite", "numpy")
 
 # Per kind: the entry module of its stage first, then every rlihf module it computes with.
@@ -34,7 +35,7 @@ MODULES: dict[str, tuple[str, ...]] = {
     "epochs": ("eeg.preprocess", "eeg.readers", "eeg.spec", "eeg.synth", "eeg.brainvision", "eeg.montage"),
     "decoder": ("eeg.decoder", "eeg.eegnet", "eeg.lda", "eeg.metrics"),
     "policy": ("rl.train", "rl.callbacks", "rl.checkpoint", "rl.demos", "rl.episode_log", "rl.expert_starts", "rl.feedback",
-               "rl.reward", "rl.sac_settings", "eeg.streaming", "eeg.leakage", "tables", *_SIM),
+               "rl.reward", "rl.sac_settings", "eeg.streaming", "eeg.leakage", "tables", *_LIVE, *_SIM),
     "evaluation": ("rl.evaluate", "sim.rollout", *_SIM),
     "report": ("report.build", "report.figures", "report.results", "report.stats", "rl.sac_settings", *_SCENE),
 }
@@ -43,7 +44,7 @@ MODULES: dict[str, tuple[str, ...]] = {
 LIBRARIES: dict[str, tuple[str, ...]] = {
     "epochs": ("mne", "numpy", "scipy"),
     "decoder": ("torch", "numpy", "scikit-learn"),
-    "policy": (*_ROBOT, "pandas"),
+    "policy": (*_ROBOT, "pandas", "mne", "mne-lsl"),  # mne: the live path's online preprocessing
     "evaluation": _ROBOT,
     "report": ("numpy", "scipy", "matplotlib", "mujoco", "robosuite"),
 }

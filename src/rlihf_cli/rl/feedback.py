@@ -24,7 +24,7 @@ import numpy as np
 
 from rlihf_cli.eeg.streaming import RingBuffer
 
-FEEDBACK_MODES = ("streaming", "lookup")
+FEEDBACK_MODES = ("streaming", "lookup", "lsl")  # lsl: live EEG, rlihf_cli/live/
 SCHEDULES = ("constant", "linear")
 
 

@@ -35,7 +35,7 @@ from rlihf_cli.rl.sac_settings import SAC_RECORDED_BEFORE, SACSettings
 from rlihf_cli.sim.env import TaskConfig, make_env
 from rlihf_cli.sim.observer import ObserverConfig
 from rlihf_cli.sim.rewards import without_shaping
-from rlihf_cli.store import Store
+from rlihf_cli.store import Store, artefact_key
 
 
 @dataclass(frozen=True)
@@ -158,10 +158,16 @@ class Run:
         self.config, self.work, self.threads, self.tensorboard = config, work, threads, tensorboard
         self.snapshots = work / "snapshots"
         self.resume = ResumeCheckpoints(work / "resume")
+        self.live = feedback.get("live") if feedback else None  # --feedback lsl: rlihf_cli/live/path.py
         env = make_env(config.task, reward="sparse" if config.reward == "rlihf" else config.reward)
+        if self.live is not None:
+            env = self.live.pace(env)
         self.starts = env = ExpertStarts(env, config.sac.expert_starts, config.seed)
-        sampler, channel = (feedback["sampler"], feedback["channel"]) if feedback else (None, None)
-        self.env = TrainingReward(env, config.reward, config.observer, sampler, channel, config.schedule() if feedback else None)
+        if self.live is not None:
+            self.env = self.live.wrap(env, config.observer, config.schedule())
+        else:
+            sampler, channel = (feedback["sampler"], feedback["channel"]) if feedback else (None, None)
+            self.env = TrainingReward(env, config.reward, config.observer, sampler, channel, config.schedule() if feedback else None)
         self.episodes: list[dict] = []
         self.tally = FeedbackTally()
         self.wall_time = 0.0  # seconds of training, summed over every process that worked on the run
@@ -176,7 +182,8 @@ class Run:
 
     def state(self, model) -> dict:
         """The run's own part of a checkpoint (SB3 saves the model's)."""
-        return {
+        live = {"live": self.live.state()} if self.live is not None else {}
+        return live | {
             "step": int(model.num_timesteps),
             "episode": self.starts.episode - 1,  # the episode under way starts again from its own seed
             "w_hf_clock": self.env.steps,
@@ -198,7 +205,8 @@ class Run:
             return self._resume(latest, tensorboard)
         config = self.config
         capacity = config.steps + config.sac.demos * config.task.scene.horizon
-        model = SAC("MlpPolicy", self.env, seed=config.seed, verbose=0, tensorboard_log=tensorboard, **config.sac.sb3_kwargs(capacity))
+        kwargs = config.sac.sb3_kwargs(capacity) | (self.live.sac_kwargs() if self.live is not None else {})
+        model = SAC("MlpPolicy", self.env, seed=config.seed, verbose=0, tensorboard_log=tensorboard, **kwargs)
         if config.sac.demos:
             with self.starts.paused():
                 self.demos = add_expert_demos(model, self.env, config.sac.demos, config.seed)
@@ -223,6 +231,8 @@ class Run:
         if self.env.sampler is not None:
             self.env.sampler.restore(state["sampler"])
             self.env.feedback.restore(state["feedback"])
+        if self.live is not None:
+            self.live.restore(state["live"], self.env)
         self.starts.episode = state["episode"]
         observation = model.env.reset()  # the episode under way, from its own seed
         if not np.array_equal(observation, model._last_obs):
@@ -240,6 +250,8 @@ class Run:
             model.save(tmp)
 
     def checkpoint(self, model) -> None:
+        if self.live is not None:
+            self.live.drain(model)  # no transition goes into a checkpoint without its reward
         tick = time.perf_counter()
         self.resume.write(model, self.state(model), self.episodes)
         self.next_checkpoint = (model.num_timesteps // self.config.eval_every + 1) * self.config.eval_every
@@ -265,11 +277,14 @@ class Run:
             progress.note(f"replay buffer starts with {d['episodes']} expert episodes ({d['transitions']} transitions, {d['successes']} placed the can)")
         progress.start(f"SAC {config.reward}", config.steps, unit="steps", done=done)
         self._started = time.perf_counter()
-        callbacks = CallbackList([
-            EpisodeLog(self.episodes, progress, f"SAC {config.reward}"), TallyFeedback(self.tally),
-            ShowProgress(progress, on_step), Checkpoints(self),
-        ])
+        if self.live is not None:
+            logs = self.live.callbacks(self, progress, f"SAC {config.reward}")
+        else:
+            logs = [EpisodeLog(self.episodes, progress, f"SAC {config.reward}"), TallyFeedback(self.tally)]
+        callbacks = CallbackList([*logs, ShowProgress(progress, on_step), Checkpoints(self)])
         model.learn(config.steps - done, callback=callbacks, reset_num_timesteps=not done, tb_log_name=f"sac_{config.reward}")
+        if self.live is not None:
+            self.live.drain(model)
         self.wall_time += time.perf_counter() - self._started
         self._started = time.perf_counter()
         self.snapshot(model, config.steps)
@@ -292,6 +307,8 @@ class Run:
         EPISODE_LOG.write(staging / Policy.EPISODES, self.episodes)
         feedback = self.tally.summary() if self.config.reward == "rlihf" else None
         (staging / Policy.FEEDBACK).write_text(json.dumps(feedback, indent=2) + "\n")
+        if self.live is not None:
+            self.live.export(staging)
         last = self.episodes[-10:]
         wall = self.finished["wall_time_s"]
         return {
@@ -314,7 +331,7 @@ class Run:
         }
 
 
-def _feedback_path(config: TrainConfig, epochs: EpochSet, decoder: Decoder, mode: str) -> dict:
+def _feedback_path(config: TrainConfig, epochs: EpochSet, decoder: Decoder, mode: str, live=None, progress: Progress | None = None) -> dict:
     subject = match_subject(config.subject, epochs.subjects, f"--subject: epoch set {epochs.key[:12]}")
     match_subject(subject, decoder.folds, f"--subject: decoder {decoder.key[:12]} (its folds)")
     decoder.check_compatible(epochs)
@@ -323,6 +340,13 @@ def _feedback_path(config: TrainConfig, epochs: EpochSet, decoder: Decoder, mode
     data = epochs.subject(subject)
     fold = decoder.fold(subject)
     sfreq = float(epochs.attrs["sfreq"])
+    if mode == "lsl":
+        from rlihf_cli.live.online import Preprocessing
+        from rlihf_cli.live.path import LivePath
+
+        pre = Preprocessing.of_epochs(epochs.attrs, f"epoch set {epochs.key[:12]}")
+        path = LivePath(live, fold, pre, "", config.task.scene.control_freq, note=(progress or Silent()).note)
+        return {"subject": subject, "sampler": None, "channel": None, "live": path}
     if mode == "lookup":
         channel = LookupFeedback(data.X, fold)
     else:
@@ -337,6 +361,7 @@ def run(
     decoder: Decoder | None = None,
     threads: int = 1,
     feedback_mode: str = "streaming",
+    live=None,
     tensorboard: Path | None = None,
     progress: Progress | None = None,
     on_step: Callable[[int], None] | None = None,
@@ -348,6 +373,12 @@ def run(
         raise BadInput(f"--threads must be at least 1, not {threads}.")
     if feedback_mode not in FEEDBACK_MODES:
         raise BadInput(f"--feedback must be one of {', '.join(FEEDBACK_MODES)}, not {feedback_mode!r}.")
+    if feedback_mode == "lsl":
+        if config.reward != "rlihf":
+            raise BadInput(f"--feedback lsl gives the rlihf reward its EEG; it does not apply to --reward {config.reward}.")
+        if live is None:
+            raise BadInput("--feedback lsl needs --eeg-stream NAME, the LSL stream of the EEG amplifier (or of rlihf play-eeg).")
+        live.check()
     if tensorboard is not None:
         try:
             import tensorboard as _  # noqa: F401
@@ -357,21 +388,37 @@ def run(
     if config.reward == "rlihf":
         if epochs is None or decoder is None:
             raise BadInput("--reward rlihf needs an epoch set and a decoder in the store; run `rlihf preprocess` and `rlihf pretrain-decoder`.")
-        feedback = _feedback_path(config, epochs, decoder, feedback_mode)
+        feedback = _feedback_path(config, epochs, decoder, feedback_mode, live, progress)
         config = TrainConfig(**{**config.__dict__, "subject": feedback["subject"]})
         inputs = {"epochs": epochs.key, "decoder": decoder.key}
+    path = feedback.get("live") if feedback else None
+    if path is None:
+        return _produce(config, store, feedback, feedback_mode, inputs, config.as_key_config(), threads, tensorboard, progress, on_step)
+    path.connect()  # a missing or mismatched stream is bad input, before anything is made
+    try:
+        key_config = config.as_key_config() | {"feedback": path.key_config()}
+        path.feedback.run = artefact_key(Policy.kind, Policy.schema_version, key_config, inputs)[:12]
+        return _produce(config, store, feedback, feedback_mode, inputs, key_config, threads, tensorboard, progress, on_step)
+    finally:
+        path.close()
+
+
+def _produce(config, store, feedback, feedback_mode, inputs, key_config, threads, tensorboard, progress, on_step) -> Policy:
+    live = feedback.get("live") if feedback else None
 
     def build(staging: Path, work: Path) -> dict:
         work.mkdir(parents=True, exist_ok=True)
         training = Run(config, work, feedback, threads, tensorboard)
         try:
             model = training.train(progress, on_step)
-            return training.export(model, staging) | {"feedback_mode": feedback_mode if feedback else None}
+            summary = training.export(model, staging) | {"feedback_mode": feedback_mode if feedback else None}
+            return summary | (live.summary() if live is not None else {})
         finally:
             training.env.close()
 
     directory, reused = store.produce(
-        Policy.kind, Policy.schema_version, config.as_key_config(), inputs, build, full_config=asdict(config),
+        Policy.kind, Policy.schema_version, key_config, inputs, build,
+        full_config=asdict(config) | ({"feedback": key_config["feedback"]} if live is not None else {}),
         on_wait=lambda: progress.note("another process is training this policy; waiting for it"),
     )
     return Policy.load(directory, reused)
