@@ -345,7 +345,7 @@ def train(
 @app.command("play-eeg")
 def play_eeg(
     epochs: Annotated[Optional[str], typer.Option("--epochs", help="EpochSet key or prefix whose epochs the subject plays; default: the newest epoch set.")] = None,
-    subject: Annotated[str, typer.Option(help="Whose recorded epochs are played, e.g. 5.")] = "1",
+    subject: Annotated[str, typer.Option(help="Whose recorded epochs are played, e.g. 5.")] = ...,
     stream_name: Annotated[str, typer.Option(help="Name of the LSL EEG stream to publish.")] = "rlihf-eeg",
     marker_stream: Annotated[str, typer.Option(help="Name of the trainer's marker stream to listen to.")] = "rlihf-events",
     sfreq: Annotated[Optional[float], typer.Option(help="Stream sampling rate in Hz (epochs are resampled to it); default: the epoch set's.")] = None,

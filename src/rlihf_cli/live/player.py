@@ -145,7 +145,7 @@ class SimulatedSubject:
                     markers.close()
                     markers, arrived = None, []
                 for stamp, marker in arrived:
-                    first = int(math.ceil((stamp - start) * self.rate - 1e-6))
+                    first = int(round((stamp - start) * self.rate))  # the sample nearest the marker, as epochs are cut
                     late = first < pushed
                     first = max(first, pushed)
                     self.stats.markers += 1
