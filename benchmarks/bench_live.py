@@ -52,6 +52,9 @@ def main() -> None:
     parser.add_argument("--sfreq", type=float, default=1000.0, help="the player's stream rate")
     args = parser.parse_args()
 
+    import torch
+
+    torch.set_num_threads(1)  # as a training run decodes (rlihf train --threads 1)
     store = Store(args.store)
     decoder = Decoder.resolve(store)
     epochs = EpochSet.resolve(store, decoder.manifest["inputs"]["epochs"])

@@ -323,3 +323,38 @@ def test_lsl_feedback_needs_the_rlihf_reward(live_store, cli):
     code, out, err = cli("train", "--reward", "rlihf", "--subject", "2", "--eeg-stream", "x", "--steps", "40", "--eval-every", "40",
                          "--store", live_store)
     assert code == 2 and "need --feedback lsl" in err
+
+
+def test_a_silent_stream_pauses_then_stops_the_run_but_a_busy_trainer_is_no_stall():
+    from rlihf_cli.live.feedback import PAUSE_AFTER_S, Stream, StreamError
+    from rlihf_cli.live.feedback import LiveFeedback as Live
+
+    class Source:  # stands in for StreamLSL: a stream whose newest sample is stamped with the wall clock until it stops
+        connected, stopped, starved = True, False, None
+
+        def acquire(self):
+            pass
+
+        def get_data(self, winsize):
+            if self.starved is not None:  # the acquisition thread had no chance to run while the trainer was busy
+                newest, self.starved = self.starved, None
+                return None, np.array([newest])
+            return None, np.array([1e9 if self.stopped else time.monotonic()])
+
+    notes = []
+    live = Live(LiveSettings("amp", timeout_s=PAUSE_AFTER_S + 0.5), None, None, "run", notes.append)
+    live.stream, live.info = Source(), Stream("amp", "amp-1", 256.0, 8, False, 1e-6)
+    live.stream.starved = live._watch()
+    time.sleep(PAUSE_AFTER_S + 0.2)  # the trainer was busy (an episode's reset); the stream went on
+    live._watch()
+    live._watch()
+    assert notes == [] and live.stream.starved is None
+    live.stream.stopped = True
+    live._watch()  # the last new sample
+    tick = time.monotonic()
+    with pytest.raises(StreamError, match="'amp' delivered no samples for 2 s"):
+        while True:
+            live._watch()
+            time.sleep(0.05)
+    assert time.monotonic() - tick >= PAUSE_AFTER_S + 0.5 - 0.1
+    assert notes and "'amp': no samples for" in notes[0] and "paused" in notes[0]

@@ -27,6 +27,9 @@ SIMULATED_SOURCE = "rlihf-play-eeg"
 UNIT_SCALE = {"v": 1.0, "volts": 1.0, "volt": 1.0, "mv": 1e-3, "millivolts": 1e-3, "uv": 1e-6, "µv": 1e-6, "microvolts": 1e-6,
               "nv": 1e-9, "nanovolts": 1e-9}
 """Channel unit strings as LSL apps write them, in volts."""
+BUFFER_S = 20.0
+"""Seconds of EEG the stream's buffer holds: an epoch's segment (about 5.5 s) and the trainer's longest stall
+between its onset and its decode. StreamLSL shifts the whole buffer at every chunk, so no more than needed."""
 PAUSE_AFTER_S = 1.0
 """Silence of the stream after which the run pauses (with a warning) until samples come again."""
 
@@ -102,6 +105,7 @@ class LiveFeedback:
         self.clock = None
         self._newest = -np.inf  # LSL time of the newest sample seen
         self._heard_at = 0.0  # local time it was seen
+        self._looked_at = 0.0  # local time of the previous look at the stream
 
     # -- connecting ----------------------------------------------------------------------------
 
@@ -111,9 +115,11 @@ class LiveFeedback:
 
         self.clock = lib.local_clock
         name, timeout = self.settings.eeg_stream, self.settings.timeout_s
-        stream = StreamLSL(bufsize=60.0, name=name)
+        stream = StreamLSL(bufsize=BUFFER_S, name=name)
         try:
-            stream.connect(acquisition_delay=0.005, processing_flags=("clocksync",), timeout=timeout)
+            # no acquisition thread: the trainer pulls samples itself at every look (_newest_time), so that nothing
+            # contends for the interpreter while an epoch is decoded; unread samples wait in liblsl's inlet queue
+            stream.connect(acquisition_delay=None, processing_flags=("clocksync",), timeout=timeout)
         except RuntimeError as error:
             if " 0 were found" in str(error):
                 raise BadInput(f"no LSL stream named {name!r} appeared within {timeout:g} s (--stream-timeout); "
@@ -131,7 +137,7 @@ class LiveFeedback:
             raise BadInput(f"the simulated subject on LSL stream {name!r} did not subscribe to marker stream "
                            f"{self.settings.marker_stream!r} within {timeout:g} s; start `rlihf play-eeg` with --marker-stream "
                            f"{self.settings.marker_stream}.")
-        self._heard_at = time.monotonic()
+        self._heard_at = self._looked_at = time.monotonic()
         return self.info
 
     def _check(self, stream) -> Stream:
@@ -185,12 +191,19 @@ class LiveFeedback:
         return done
 
     def _watch(self) -> float:
-        """The LSL time of the newest sample; pauses while the stream is silent and raises once it is lost."""
-        newest = self._newest_time()
+        """The LSL time of the newest sample; pauses while the stream is silent and raises once it is lost.
+
+        Time the trainer spent away from the stream (an episode's reset holds the interpreter for
+        a second or so, and the acquisition thread cannot fill the buffer meanwhile) does not
+        count as the stream's silence."""
+        newest, now = self._newest_time(), time.monotonic()
+        away, self._looked_at = now - self._looked_at, now
         if newest > self._newest:
-            self._newest, self._heard_at = newest, time.monotonic()
+            self._newest, self._heard_at = newest, now
             return newest
-        silent = time.monotonic() - self._heard_at
+        if away > 0.25:
+            self._heard_at = min(now, self._heard_at + away)
+        silent = now - self._heard_at
         if silent < PAUSE_AFTER_S:
             return newest
         name = self.info.name
@@ -207,6 +220,8 @@ class LiveFeedback:
                 raise StreamError(f"LSL stream {name!r} delivered no samples for {silent:.0f} s (--stream-timeout)")
 
     def _newest_time(self) -> float:
+        if self.stream.connected:
+            self.stream.acquire()
         if not self.stream.connected:
             raise StreamError(f"LSL stream {self.info.name!r} disconnected")
         _, times = self.stream.get_data(winsize=0.01)

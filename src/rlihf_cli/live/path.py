@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections import deque
 
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
@@ -46,6 +47,7 @@ class LivePath:
         self.steps_per_event = max(1, int(round(settings.interval_s * control_freq)))
         self.feedback = LiveFeedback(settings, decoder, pre, run, note)
         self.events: list[Event] = []  # decoded and settled, in order
+        self.decoded: deque[Event] = deque()  # decoded, waiting for the last of their transitions to be stored
         self.stream = None
         self.run = self.log = None
 
@@ -78,12 +80,12 @@ class LivePath:
     # -- rewards -------------------------------------------------------------------------------
 
     def apply(self, model, events: list[Event]) -> None:
-        """Hand decoded events to the replay buffer (and the episode log), in order."""
+        """Hand decoded events to the replay buffer (and the episode log), in order, each once all its
+        transitions are stored (SB3 stores a step's transition after the callbacks of that step)."""
         buffer, log = model.replay_buffer, self.log
-        for event in events:
-            stored = buffer.stored(event.event)
-            if stored != event.steps:
-                raise RuntimeError(f"feedback event {event.event} judges {event.steps} steps but the buffer holds {stored} of them")
+        self.decoded.extend(events)
+        while self.decoded and buffer.stored(self.decoded[0].event) == self.decoded[0].steps:
+            event = self.decoded.popleft()
             buffer.settle(event.event, event.p_error)
             event.settled_at = self.feedback.clock()
             self.events.append(event)
@@ -93,6 +95,8 @@ class LivePath:
     def drain(self, model) -> None:
         """Wait for every pending reward (the robot stands still meanwhile)."""
         self.apply(model, self.feedback.wait())
+        if self.decoded:
+            raise RuntimeError(f"feedback event {self.decoded[0].event} was decoded but its transitions are not all in the buffer")
 
     # -- state and results ---------------------------------------------------------------------
 
