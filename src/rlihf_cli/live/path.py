@@ -93,8 +93,10 @@ class LivePath:
                 self.run.tally.add(bool(event.label), event.p_error)
 
     def drain(self, model) -> None:
-        """Wait for every pending reward (the robot stands still meanwhile)."""
-        self.apply(model, self.feedback.wait())
+        """Wait for every pending reward, each going into the buffer as soon as it is decoded (the robot stands still meanwhile)."""
+        while self.feedback.pending:
+            self.apply(model, self.feedback.poll())
+            time.sleep(0.005)
         if self.decoded:
             raise RuntimeError(f"feedback event {self.decoded[0].event} was decoded but its transitions are not all in the buffer")
 
