@@ -197,7 +197,15 @@ def assert_refused_without_ray(result, *named: str, store: Path | None = None):
         assert not (store / ".staging").exists() or not list((store / ".staging").iterdir())
     assert "ray" not in sys.modules or not sys.modules["ray"].is_initialized()
     children = [p for p in Path("/proc").iterdir() if p.name.isdigit() and _parent(p) == str(__import__("os").getpid())]
-    assert not children, f"processes left running: {children}"
+    ray_children = [p for p in children if b"ray" in _cmdline(p)]  # other tests' workers may live on in this process
+    assert not ray_children, f"Ray processes left running: {ray_children}"
+
+
+def _cmdline(proc: Path) -> bytes:
+    try:
+        return (proc / "cmdline").read_bytes()
+    except OSError:  # gone meanwhile
+        return b""
 
 
 def _parent(proc: Path) -> str | None:
