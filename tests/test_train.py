@@ -177,6 +177,7 @@ def test_each_reward_trains_into_a_policy_that_loads_and_acts(eeg_store, reward,
     assert [e["end_step"] for e in episodes] == [60, 120, 180] and all(e["steps"] == 60 for e in episodes)
     assert all(0 <= e["grasp_steps"] <= e["steps"] and e["max_can_lift"] >= 0 for e in episodes)
     assert policy.summary["steps"] == 200 and policy.config["reward"] == reward
+    assert policy.summary["device"] == "cpu" and "device" not in policy.config  # an execution setting, like threads
     full = policy.manifest["full_config"]  # the whole config, also what the key leaves out
     assert full["task"]["rewards"]["reach_scales"] == [2.0, 10.0] and full["w_hf"] == 0.1 and full["sac"]["batch_size"] == 32
     if reward != "dense":
@@ -262,6 +263,7 @@ def test_bad_training_input_exits_2_and_stores_nothing(eeg_store, cli, tmp_path)
         (["--reward", "dense", "--shaping", "lift_share=2"], "--shaping lift_share must be"),
         (["--reward", "dense", "--demos", "-1"], "--demos"),
         (["--reward", "dense", "--expert-starts", "1.5"], "--expert-starts must be a share"),
+        (["--reward", "dense", "--device", "tpu"], "--device must be one of"),
     ]
     for args, fragment in cases:
         code, out, err = cli(*base, *args)

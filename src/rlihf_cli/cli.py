@@ -279,6 +279,7 @@ def train(
     demos: Annotated[int, typer.Option(help="Scripted-expert episodes put into the replay buffer before learning (0: SAC alone).")] = SACSettings.demos,
     expert_starts: Annotated[float, typer.Option(help="Share of training episodes in [0, 1] that start part-way along the scripted expert's way (0: all from the start pose).")] = SACSettings.expert_starts,
     threads: Annotated[int, typer.Option(help="torch threads of this run (the results are exact for a given number of threads).")] = 1,
+    device: Annotated[str, typer.Option(help="Where SAC trains: auto (a GPU if torch sees one), cpu or cuda.")] = "auto",
     tensorboard: Annotated[Optional[Path], typer.Option(help="Also write TensorBoard logs here (needs the tensorboard package).")] = None,
     store: StoreOption = DEFAULT_ROOT,
     quiet: QuietOption = False,
@@ -336,7 +337,7 @@ def train(
         if not quiet and not decoder:
             err.print(f"using decoder {decoder_artefact.key[:12]} (the newest; pass --decoder KEY for another) and its epoch set {epoch_set.key[:12]}")
     with _progress(quiet, "steps") as progress:
-        policy = stage.run(config, s, epoch_set, decoder_artefact, threads=threads, feedback_mode=feedback, live=live,
+        policy = stage.run(config, s, epoch_set, decoder_artefact, threads=threads, device=device, feedback_mode=feedback, live=live,
                            tensorboard=tensorboard, progress=progress)
     if not quiet:
         summary = policy.summary

@@ -44,8 +44,9 @@ class Run:
     threads); ``resumed_from`` records where it resumed.
     """
 
-    def __init__(self, config: TrainConfig, work: Path, feedback: dict | None, threads: int, tensorboard: Path | None):
-        self.config, self.work, self.threads, self.tensorboard = config, work, threads, tensorboard
+    def __init__(self, config: TrainConfig, work: Path, feedback: dict | None, threads: int, tensorboard: Path | None,
+                 device: str = "auto"):
+        self.config, self.work, self.threads, self.tensorboard, self.device = config, work, threads, tensorboard, device
         self.snapshots = work / "snapshots"
         self.resume = ResumeCheckpoints(work / "resume")
         self.live = feedback.get("live") if feedback else None  # --feedback lsl: rlihf_cli/live/path.py
@@ -100,7 +101,7 @@ class Run:
         config = self.config
         capacity = config.steps + config.sac.demos * config.task.scene.horizon
         kwargs = config.sac.sb3_kwargs(capacity) | (self.live.sac_kwargs() if self.live is not None else {})
-        model = SAC("MlpPolicy", self.env, seed=config.seed, verbose=0, tensorboard_log=tensorboard, **kwargs)
+        model = SAC("MlpPolicy", self.env, seed=config.seed, verbose=0, tensorboard_log=tensorboard, device=self.device, **kwargs)
         if config.sac.demos:
             with self.starts.paused():
                 self.demos = add_expert_demos(model, self.env, config.sac.demos, config.seed)
@@ -111,7 +112,7 @@ class Run:
         from stable_baselines3 import SAC
 
         state = checkpoint.state
-        model = SAC.load(checkpoint.model_path, env=self.env, force_reset=False, tensorboard_log=tensorboard)
+        model = SAC.load(checkpoint.model_path, env=self.env, force_reset=False, tensorboard_log=tensorboard, device=self.device)
         self.episodes = checkpoint.episodes()
         self.tally = FeedbackTally(state["tally"])
         self.wall_time = float(state["wall_time_s"])
@@ -217,6 +218,7 @@ class Run:
             "steps_per_s": round(self.config.steps / wall, 1) if wall else None,
             "checkpoint_time_s": round(self.checkpoint_time, 2),
             "threads": self.threads,
+            "device": str(model.device),
             "online_accuracy": feedback["online_accuracy"] if feedback else None,
             "demos": self.demos,
             "resumed_from": self.resumed_from,
@@ -259,12 +261,16 @@ def run(
     tensorboard: Path | None = None,
     progress: Progress | None = None,
     on_step: Callable[[int], None] | None = None,
+    device: str = "auto",
 ) -> Policy:
-    """Train (or resume, or reuse) one SAC run and store its Policy artefact."""
+    """Train (or resume, or reuse) one SAC run and store its Policy artefact.
+
+    ``threads`` and ``device`` are execution settings: recorded in the summary, not in the key."""
     progress = progress or Silent()
     config.check()
     if threads < 1:
         raise BadInput(f"--threads must be at least 1, not {threads}.")
+    check_device(device)
     if feedback_mode not in FEEDBACK_MODES:
         raise BadInput(f"--feedback must be one of {', '.join(FEEDBACK_MODES)}, not {feedback_mode!r}.")
     if feedback_mode == "lsl":
@@ -287,22 +293,36 @@ def run(
         inputs = {"epochs": epochs.key, "decoder": decoder.key}
     path = feedback.get("live") if feedback else None
     if path is None:
-        return _produce(config, store, feedback, feedback_mode, inputs, config.as_key_config(), threads, tensorboard, progress, on_step)
+        return _produce(config, store, feedback, feedback_mode, inputs, config.as_key_config(), threads, tensorboard, progress, on_step, device)
     path.connect()  # a missing or mismatched stream is bad input, before anything is made
     try:
         key_config = config.as_key_config() | {"feedback": path.key_config()}
         path.feedback.run = artefact_key(Policy.kind, Policy.schema_version, key_config, inputs)[:12]
-        return _produce(config, store, feedback, feedback_mode, inputs, key_config, threads, tensorboard, progress, on_step)
+        return _produce(config, store, feedback, feedback_mode, inputs, key_config, threads, tensorboard, progress, on_step, device)
     finally:
         path.close()
 
 
-def _produce(config, store, feedback, feedback_mode, inputs, key_config, threads, tensorboard, progress, on_step) -> Policy:
+DEVICES = ("auto", "cpu", "cuda")
+
+
+def check_device(device: str) -> None:
+    """``auto`` trains on a GPU where torch sees one; ``cuda`` insists on one."""
+    if device not in DEVICES:
+        raise BadInput(f"--device must be one of {', '.join(DEVICES)}, not {device!r}.")
+    if device == "cuda":
+        import torch
+
+        if not torch.cuda.is_available():
+            raise BadInput("--device cuda: torch sees no CUDA GPU on this machine; use --device auto or cpu.")
+
+
+def _produce(config, store, feedback, feedback_mode, inputs, key_config, threads, tensorboard, progress, on_step, device) -> Policy:
     live = feedback.get("live") if feedback else None
 
     def build(staging: Path, work: Path) -> dict:
         work.mkdir(parents=True, exist_ok=True)
-        training = Run(config, work, feedback, threads, tensorboard)
+        training = Run(config, work, feedback, threads, tensorboard, device)
         try:
             model = training.train(progress, on_step)
             summary = training.export(model, staging) | {"feedback_mode": feedback_mode if feedback else None}

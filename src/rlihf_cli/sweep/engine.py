@@ -107,7 +107,8 @@ def run_work(work: Work, store: Store, threads: int, progress) -> object:
 
         epochs = EpochSet.load(store.artefact_dir(EpochSet.kind, work.epochs)) if work.epochs else None
         decoder = Decoder.load(store.artefact_dir(Decoder.kind, work.decoder)) if work.decoder else None
-        return stage.run(work.config, store, epochs, decoder, threads=threads, feedback_mode=work.feedback, progress=progress)
+        return stage.run(work.config, store, epochs, decoder, threads=threads, feedback_mode=work.feedback, progress=progress,
+                         device="auto")  # a task with no GPU share sees none (CUDA_VISIBLE_DEVICES is empty), so trains on the CPU
     if isinstance(work, EvaluationWork):
         from rlihf_cli.rl import evaluate as stage
 
