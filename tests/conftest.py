@@ -47,14 +47,15 @@ def cli(capsys, monkeypatch):
     return run
 
 
-def store_epochset(store, cohort: dict, sfreq: float, ch_names: list[str], tag: str = "test"):
-    """Put hand-made epochs ``{subject: (X volts, y)}`` into ``store`` as an EpochSet artefact."""
+def store_epochset(store, cohort: dict, sfreq: float, ch_names: list[str], tag: str = "test", extra_attrs: dict | None = None):
+    """Put hand-made epochs ``{subject: (X volts, y)}`` into ``store`` as an EpochSet artefact
+    (``extra_attrs``: more of the set's attributes, such as the preprocessing the live path repeats)."""
     import numpy as np
 
     from rlihf_cli.artefacts import EpochSet, SubjectEpochs
 
     n_times = next(iter(cohort.values()))[0].shape[-1]
-    attrs = {"sfreq": sfreq, "ch_names": ch_names, "n_times": n_times, "tmin": 0.0, "tmax": n_times / sfreq, "unit": "V"}
+    attrs = {"sfreq": sfreq, "ch_names": ch_names, "n_times": n_times, "tmin": 0.0, "tmax": n_times / sfreq, "unit": "V"} | (extra_attrs or {})
     parts = [
         SubjectEpochs(subject=s, X=X.astype(np.float32), y=y.astype(np.int8), onset=np.arange(len(y)), run=np.zeros(len(y), np.int16))
         for s, (X, y) in cohort.items()

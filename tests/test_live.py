@@ -20,12 +20,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import FRONTAL_8, strong_errp_cohort
+from conftest import FRONTAL_8, store_epochset, strong_errp_cohort
 from rlihf_cli.live.lslconfig import LOOPBACK_CONFIG, configure, sockets_of
 
 configure()  # before anything imports mne_lsl
 
-from rlihf_cli.artefacts import EpochSet, Policy, SubjectEpochs  # noqa: E402
+from rlihf_cli.artefacts import EpochSet, Policy  # noqa: E402
 from rlihf_cli.live.buffer import PendingReplayBuffer  # noqa: E402
 from rlihf_cli.live.feedback import LiveSettings  # noqa: E402
 from rlihf_cli.live.markers import Marker  # noqa: E402
@@ -48,11 +48,9 @@ def live_master(tmp_path_factory) -> Path:
 
     root = tmp_path_factory.mktemp("live-store")
     store = Store(root)
-    parts = [SubjectEpochs(subject=s, X=X.astype(np.float32), y=y.astype(np.int8), onset=np.arange(len(y)), run=np.zeros(len(y), np.int16))
-             for s, (X, y) in strong_errp_cohort(n_epochs=60).items()]
-    directory, _ = store.produce(EpochSet.kind, EpochSet.schema_version, {"hand_made": "live-tests"}, {},
-                                 lambda staging, work: EpochSet.save(staging, ATTRS, parts))
-    decoder_stage.run(decoder_stage.DecoderConfig(max_epochs=4, patience=4, batch_size=16), EpochSet.load(directory), store, threads=1)
+    preprocessing = {k: ATTRS[k] for k in ("l_freq", "h_freq", "reference")}
+    epochs = store_epochset(store, strong_errp_cohort(n_epochs=60), ATTRS["sfreq"], FRONTAL_8, "live-tests", preprocessing)
+    decoder_stage.run(decoder_stage.DecoderConfig(max_epochs=4, patience=4, batch_size=16), epochs, store, threads=1)
     return root
 
 

@@ -73,6 +73,10 @@ class Run:
     def eval_every(self) -> int:
         return self.config.eval_every
 
+    def _mark_after(self, step: int) -> int:
+        """The first --eval-every mark after ``step``: where the next checkpoint is due."""
+        return (step // self.config.eval_every + 1) * self.config.eval_every
+
     # -- state ---------------------------------------------------------------------------------
 
     def state(self, model) -> dict:
@@ -133,7 +137,7 @@ class Run:
         if not np.array_equal(observation, model._last_obs):
             raise RuntimeError(f"checkpoint {checkpoint.directory}: the scene did not start episode {state['episode']} as recorded")
         restore_rngs(model, checkpoint.rngs())
-        self.next_checkpoint = (state["step"] // self.config.eval_every + 1) * self.config.eval_every
+        self.next_checkpoint = self._mark_after(state["step"])
         return model
 
     # -- saving --------------------------------------------------------------------------------
@@ -149,7 +153,7 @@ class Run:
             self.live.drain(model)  # no transition goes into a checkpoint without its reward
         tick = time.perf_counter()
         self.resume.write(model, self.state(model), self.episodes)
-        self.next_checkpoint = (model.num_timesteps // self.config.eval_every + 1) * self.config.eval_every
+        self.next_checkpoint = self._mark_after(model.num_timesteps)
         self.checkpoint_time += time.perf_counter() - tick
 
     # -- training ------------------------------------------------------------------------------
